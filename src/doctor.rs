@@ -1,0 +1,64 @@
+//! `ddpg-pixels doctor`: what native pieces were found, each with a hint when missing.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+/// The libtorch version of the library this process loaded, read from the `version.py` (pip
+/// wheel) or `build-version` (libtorch zip) next to the loaded `libtorch_cpu.so`.
+pub fn libtorch_version() -> Option<String> {
+    // Touch libtorch so it is surely mapped.
+    let _ = tch::utils::has_openmp();
+    let lib = loaded_library_path("libtorch_cpu.so")?;
+    let root = lib.parent()?.parent()?.to_path_buf();
+    if let Ok(v) = std::fs::read_to_string(root.join("build-version")) {
+        return Some(v.trim().to_string());
+    }
+    let text = std::fs::read_to_string(root.join("version.py")).ok()?;
+    text.lines()
+        .find_map(|l| l.strip_prefix("__version__ = "))
+        .map(|v| v.trim().trim_matches('\'').trim_matches('"').to_string())
+}
+
+/// Path of a shared object mapped into this process, from /proc/self/maps.
+pub fn loaded_library_path(name: &str) -> Option<PathBuf> {
+    let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
+    maps.lines()
+        .filter_map(|l| l.split_whitespace().nth(5))
+        .find(|p| p.rsplit('/').next().is_some_and(|f| f.starts_with(name)))
+        .map(PathBuf::from)
+}
+
+/// The MuJoCo version string reported by the loaded libmujoco.
+pub fn mujoco_version() -> String {
+    mujoco_rs::mujoco_version().to_string()
+}
+
+/// The whole doctor report, as printed by `ddpg-pixels doctor`. Returns the text and whether
+/// everything needed for pixel training was found.
+pub fn report() -> (String, bool) {
+    let mut out = String::new();
+    let mut ok = true;
+    let _ = writeln!(out, "ddpg-pixels {}", env!("CARGO_PKG_VERSION"));
+    match libtorch_version() {
+        Some(v) => {
+            let _ = writeln!(out, "libtorch:  {v}  ({})", loaded_library_path("libtorch_cpu.so").map(|p| p.display().to_string()).unwrap_or_default());
+        }
+        None => {
+            ok = false;
+            let _ = writeln!(out, "libtorch:  NOT FOUND  (hint: run scripts/setup-deps, then rebuild)");
+        }
+    }
+    let _ = writeln!(out, "threads:   {} intra-op", tch::get_num_threads());
+    let cuda = tch::Cuda::is_available();
+    let _ = writeln!(
+        out,
+        "CUDA:      {}",
+        if cuda {
+            format!("available, {} device(s)", tch::Cuda::device_count())
+        } else {
+            "not available (CPU only; for a GPU run scripts/setup-deps --cuda on a CUDA machine)".to_string()
+        }
+    );
+    let _ = writeln!(out, "MuJoCo:    {}  ({})", mujoco_version(), loaded_library_path("libmujoco.so").map(|p| p.display().to_string()).unwrap_or_default());
+    (out, ok)
+}

@@ -1,0 +1,7 @@
+//! ddpg-pixels: DDPG (Lillicrap et al. 2016) from pixels and from state on MuJoCo tasks,
+//! with headless EGL/OSMesa rendering and libtorch (through `tch`) for the networks.
+//!
+//! Data flows one way: [`env`] knows nothing of the agent, [`replay`] knows nothing of the
+//! networks, [`agent`] knows nothing of files, and [`train`] wires them together.
+
+pub mod doctor;
