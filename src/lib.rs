@@ -5,3 +5,5 @@
 //! networks, [`agent`] knows nothing of files, and [`train`] wires them together.
 
 pub mod doctor;
+pub mod env;
+pub mod render;

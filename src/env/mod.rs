@@ -1,0 +1,467 @@
+//! Environments: a MuJoCo task with the wrappers pixel and state agents need (action repeat,
+//! state or pixel observation, frame stack), behind one [`Env`] type.
+//!
+//! `Env::step` runs `action_repeat` physics steps with the same control, sums their rewards,
+//! and renders once (or once per repeat with `render_every_repeat`, the DDPG paper's input).
+
+pub mod cartpole;
+pub mod task;
+pub mod tolerance;
+
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use serde::{Deserialize, Serialize};
+
+use mujoco_rs::prelude::*;
+
+use crate::render::{GlBackend, GlChoice, Physics, RenderError, RenderQuality, Renderer};
+pub use task::{TASKS, Task, make_task, task_names};
+
+/// Errors from environments.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The task name is not registered.
+    #[error("unknown task '{name}'; known tasks: {known}")]
+    UnknownTask {
+        /// What was asked for.
+        name: String,
+        /// The registered names.
+        known: String,
+    },
+    /// The action has the wrong length.
+    #[error("action has {got} numbers, the task takes {expected}")]
+    ActionShape {
+        /// Expected length.
+        expected: usize,
+        /// Given length.
+        got: usize,
+    },
+    /// The action has a NaN or infinite entry.
+    #[error("action {0:?} is not finite")]
+    ActionNotFinite(Vec<f32>),
+    /// `step` was called before `reset` or after the episode's last step.
+    #[error("step called {0}: call reset first")]
+    NeedsReset(&'static str),
+    /// A bad configuration value.
+    #[error("bad environment setting: {0}")]
+    BadConfig(String),
+    /// The model failed to load.
+    #[error("model failed to load: {0}")]
+    Model(String),
+    /// Rendering failed.
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    /// The physics diverged (NaN state).
+    #[error("the physics diverged (non-finite state) at step {0}")]
+    Diverged(usize),
+}
+
+/// What the agent observes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ObsMode {
+    /// Stacked RGB frames from the task's camera.
+    #[default]
+    Pixels,
+    /// The task's low-dimensional state vector.
+    State,
+}
+
+impl std::str::FromStr for ObsMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "pixels" => Ok(ObsMode::Pixels),
+            "state" => Ok(ObsMode::State),
+            o => Err(format!("unknown observation '{o}' (expected pixels or state)")),
+        }
+    }
+}
+
+/// Environment settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnvConfig {
+    /// Task name from the registry (`ddpg-pixels tasks`).
+    pub task: String,
+    /// Pixels or state.
+    pub obs: ObsMode,
+    /// Physics steps per agent step; rewards are summed. 1000 must divide evenly.
+    pub action_repeat: usize,
+    /// Frames stacked along the channel axis (pixels).
+    pub frame_stack: usize,
+    /// Square image side in pixels (64 as in the DDPG paper; 84 as in DrQ).
+    pub image_size: usize,
+    /// Render at every repeat and stack those frames (the DDPG paper's input: repeat 3, one
+    /// frame per repeat). Then frame_stack must equal action_repeat.
+    pub render_every_repeat: bool,
+    /// GL back end.
+    pub gl: GlChoice,
+    /// Render look.
+    pub quality: RenderQuality,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            task: "cartpole_swingup".into(),
+            obs: ObsMode::Pixels,
+            action_repeat: 1,
+            frame_stack: 3,
+            image_size: 64,
+            render_every_repeat: false,
+            gl: GlChoice::Auto,
+            quality: RenderQuality::Auto,
+        }
+    }
+}
+
+/// Shape of observations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ObservationSpec {
+    /// `channels x height x width` u8, channel-first, oldest frame first.
+    Pixels {
+        /// 3 * frames.
+        channels: usize,
+        /// Rows.
+        height: usize,
+        /// Columns.
+        width: usize,
+    },
+    /// A vector of `dim` f32.
+    State {
+        /// Length.
+        dim: usize,
+    },
+}
+
+/// Shape and bounds of actions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActionSpec {
+    /// Number of controls.
+    pub dim: usize,
+    /// Lower bounds.
+    pub low: Vec<f32>,
+    /// Upper bounds.
+    pub high: Vec<f32>,
+}
+
+/// An observation.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Observation {
+    /// Stacked frames, `channels x H x W`.
+    Pixels(Vec<u8>),
+    /// State vector.
+    State(Vec<f32>),
+}
+
+impl Observation {
+    /// The pixel bytes, if pixels.
+    pub fn pixels(&self) -> Option<&[u8]> {
+        match self {
+            Observation::Pixels(p) => Some(p),
+            Observation::State(_) => None,
+        }
+    }
+    /// The state vector, if state.
+    pub fn state(&self) -> Option<&[f32]> {
+        match self {
+            Observation::State(s) => Some(s),
+            Observation::Pixels(_) => None,
+        }
+    }
+}
+
+/// One transition's outcome, as dm_control's TimeStep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimeStep {
+    /// The observation after the step (or the first one after reset).
+    pub observation: Observation,
+    /// Sum of the physics steps' rewards (0 at reset).
+    pub reward: f64,
+    /// 1 except at a true terminal state (cartpole has none; the time limit keeps 1).
+    pub discount: f64,
+    /// First step of an episode (returned by reset).
+    pub first: bool,
+    /// Last step of the episode (time limit reached).
+    pub last: bool,
+}
+
+/// A task with its physics, optional renderer and wrappers.
+pub struct Env {
+    task: Box<dyn Task>,
+    physics: Physics,
+    renderer: Option<Renderer>,
+    cfg: EnvConfig,
+    rng: StdRng,
+    physics_steps: usize,
+    needs_reset: bool,
+    stack: Vec<u8>,
+    state: Vec<f32>,
+    action_spec: ActionSpec,
+}
+
+impl Env {
+    /// Build an environment. Pixel observations open a renderer (GL); state ones never touch GL.
+    pub fn new(cfg: EnvConfig) -> Result<Env, EnvError> {
+        let task = make_task(&cfg.task)?;
+        let episode = task.episode_physics_steps();
+        if cfg.action_repeat == 0 || episode % cfg.action_repeat != 0 {
+            return Err(EnvError::BadConfig(format!(
+                "action_repeat {} must divide the episode length {episode}",
+                cfg.action_repeat
+            )));
+        }
+        if cfg.obs == ObsMode::Pixels {
+            if cfg.frame_stack == 0 || cfg.image_size == 0 {
+                return Err(EnvError::BadConfig("frame_stack and image_size must be at least 1".into()));
+            }
+            if cfg.render_every_repeat && cfg.frame_stack != cfg.action_repeat {
+                return Err(EnvError::BadConfig(format!(
+                    "render_every_repeat stacks one frame per repeat: frame_stack ({}) must equal action_repeat ({})",
+                    cfg.frame_stack, cfg.action_repeat
+                )));
+            }
+        }
+        let model = MjModel::from_xml_string(task.model_xml()).map_err(|e| EnvError::Model(e.to_string()))?;
+        let mut physics = MjData::new(Box::new(model));
+        physics.forward();
+        let renderer = match cfg.obs {
+            ObsMode::Pixels => Some(Renderer::open(
+                &mut physics,
+                task.camera(),
+                cfg.image_size,
+                cfg.image_size,
+                cfg.gl,
+                cfg.quality,
+            )?),
+            ObsMode::State => None,
+        };
+        let nu = physics.model().ffi().nu as usize;
+        let range = physics.model().actuator_ctrlrange();
+        let action_spec = ActionSpec {
+            dim: nu,
+            low: range.iter().map(|r| r[0] as f32).collect(),
+            high: range.iter().map(|r| r[1] as f32).collect(),
+        };
+        Ok(Env {
+            task,
+            physics,
+            renderer,
+            rng: StdRng::seed_from_u64(0),
+            physics_steps: 0,
+            needs_reset: true,
+            stack: Vec::new(),
+            state: Vec::new(),
+            action_spec,
+            cfg,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.cfg
+    }
+
+    /// The task.
+    pub fn task(&self) -> &dyn Task {
+        self.task.as_ref()
+    }
+
+    /// The GL back end rendering the observations (None for state).
+    pub fn backend(&self) -> Option<GlBackend> {
+        self.renderer.as_ref().map(Renderer::backend)
+    }
+
+    /// Observation shape.
+    pub fn observation_spec(&self) -> ObservationSpec {
+        match self.cfg.obs {
+            ObsMode::Pixels => ObservationSpec::Pixels {
+                channels: 3 * self.cfg.frame_stack,
+                height: self.cfg.image_size,
+                width: self.cfg.image_size,
+            },
+            ObsMode::State => ObservationSpec::State { dim: self.task.state_dim() },
+        }
+    }
+
+    /// Action shape and bounds.
+    pub fn action_spec(&self) -> &ActionSpec {
+        &self.action_spec
+    }
+
+    /// Agent steps per episode (episode physics steps / action repeat).
+    pub fn episode_agent_steps(&self) -> usize {
+        self.task.episode_physics_steps() / self.cfg.action_repeat
+    }
+
+    /// Physics steps done in the current episode.
+    pub fn physics_steps(&self) -> usize {
+        self.physics_steps
+    }
+
+    /// Start an episode. `Some(seed)` reseeds the environment's RNG (same seed, same episode);
+    /// `None` continues its stream.
+    pub fn reset(&mut self, seed: Option<u64>) -> Result<TimeStep, EnvError> {
+        if let Some(s) = seed {
+            self.rng = StdRng::seed_from_u64(s);
+        }
+        self.physics.reset();
+        self.task.initialize_episode(&mut self.physics, &mut self.rng);
+        self.physics.forward();
+        self.physics_steps = 0;
+        self.needs_reset = false;
+        if self.renderer.is_some() {
+            let frame = self.render_frame()?;
+            let n = frame.len();
+            self.stack.resize(n * self.cfg.frame_stack, 0);
+            for k in 0..self.cfg.frame_stack {
+                self.stack[k * n..(k + 1) * n].copy_from_slice(&frame);
+            }
+        }
+        Ok(self.time_step(0.0, true, false))
+    }
+
+    /// Advance by one agent step (`action_repeat` physics steps). Actions outside the bounds
+    /// are clipped; a wrong length or a non-finite value is an error and changes nothing.
+    pub fn step(&mut self, action: &[f32]) -> Result<TimeStep, EnvError> {
+        if self.needs_reset {
+            return Err(EnvError::NeedsReset(if self.physics_steps == 0 {
+                "before the first reset"
+            } else {
+                "after the episode's last step"
+            }));
+        }
+        if action.len() != self.action_spec.dim {
+            return Err(EnvError::ActionShape { expected: self.action_spec.dim, got: action.len() });
+        }
+        if action.iter().any(|a| !a.is_finite()) {
+            return Err(EnvError::ActionNotFinite(action.to_vec()));
+        }
+        for (i, a) in action.iter().enumerate() {
+            self.physics.ctrl_mut()[i] = a.clamp(self.action_spec.low[i], self.action_spec.high[i]) as f64;
+        }
+        let mut reward = 0.0;
+        let frame_len = 3 * self.cfg.image_size * self.cfg.image_size;
+        for k in 0..self.cfg.action_repeat {
+            self.physics.step();
+            self.physics_steps += 1;
+            if !self.physics.qpos().iter().chain(self.physics.qvel()).all(|v| v.is_finite()) {
+                self.needs_reset = true;
+                return Err(EnvError::Diverged(self.physics_steps));
+            }
+            reward += self.task.reward(&self.physics);
+            if self.cfg.render_every_repeat && self.renderer.is_some() {
+                let frame = self.render_frame()?;
+                self.stack[k * frame_len..(k + 1) * frame_len].copy_from_slice(&frame);
+            }
+        }
+        if !self.cfg.render_every_repeat && self.renderer.is_some() {
+            let frame = self.render_frame()?;
+            let n = frame.len();
+            self.stack.copy_within(n.., 0);
+            let end = self.stack.len();
+            self.stack[end - n..].copy_from_slice(&frame);
+        }
+        let last = self.physics_steps >= self.task.episode_physics_steps();
+        if last {
+            self.needs_reset = true;
+        }
+        Ok(self.time_step(reward, false, last))
+    }
+
+    /// The newest frame of the current observation, `3 x H x W` (the whole stack with
+    /// render_every_repeat). Empty for state observations.
+    pub fn latest_frame(&self) -> &[u8] {
+        if self.cfg.render_every_repeat {
+            return &self.stack;
+        }
+        let n = 3 * self.cfg.image_size * self.cfg.image_size;
+        if self.stack.len() < n { &[] } else { &self.stack[self.stack.len() - n..] }
+    }
+
+    fn render_frame(&mut self) -> Result<Vec<u8>, EnvError> {
+        let r = self.renderer.as_mut().expect("pixel env has a renderer");
+        let (w, h) = r.size();
+        let hwc = r.render(&mut self.physics)?;
+        Ok(hwc_to_chw(hwc, h, w))
+    }
+
+    fn time_step(&mut self, reward: f64, first: bool, last: bool) -> TimeStep {
+        let observation = match self.cfg.obs {
+            ObsMode::Pixels => Observation::Pixels(self.stack.clone()),
+            ObsMode::State => {
+                self.task.state_observation(&self.physics, &mut self.state);
+                Observation::State(self.state.clone())
+            }
+        };
+        TimeStep { observation, reward, discount: 1.0, first, last }
+    }
+
+    /// The physics (MuJoCo data with its model), to read anything.
+    pub fn physics(&self) -> &Physics {
+        &self.physics
+    }
+
+    /// Mutable physics, e.g. to render it with another [`Renderer`] (videos).
+    pub fn physics_mut(&mut self) -> &mut Physics {
+        &mut self.physics
+    }
+
+    /// Joint positions.
+    pub fn qpos(&self) -> &[f64] {
+        self.physics.qpos()
+    }
+
+    /// Joint velocities.
+    pub fn qvel(&self) -> &[f64] {
+        self.physics.qvel()
+    }
+
+    /// Set the physics state and recompute everything derived from it (forward kinematics).
+    /// The observation is not re-rendered until the next step.
+    pub fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<(), EnvError> {
+        let (nq, nv) = (self.physics.qpos().len(), self.physics.qvel().len());
+        if qpos.len() != nq || qvel.len() != nv {
+            return Err(EnvError::BadConfig(format!("state needs {nq} qpos and {nv} qvel values")));
+        }
+        self.physics.qpos_mut().copy_from_slice(qpos);
+        self.physics.qvel_mut().copy_from_slice(qvel);
+        self.physics.forward();
+        Ok(())
+    }
+
+    /// The current reward of the task for the physics state (no step).
+    pub fn current_reward(&self) -> f64 {
+        self.task.reward(&self.physics)
+    }
+
+    /// The RNG state for resume is the seed stream; this reseeds it explicitly.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = StdRng::seed_from_u64(seed);
+    }
+}
+
+/// Convert an `H x W x 3` image to `3 x H x W`.
+pub fn hwc_to_chw(hwc: &[u8], h: usize, w: usize) -> Vec<u8> {
+    let mut out = vec![0u8; hwc.len()];
+    let plane = h * w;
+    for (i, px) in hwc.chunks_exact(3).enumerate() {
+        out[i] = px[0];
+        out[plane + i] = px[1];
+        out[2 * plane + i] = px[2];
+    }
+    out
+}
+
+/// Convert a `3 x H x W` frame to `H x W x 3` (for images and videos).
+pub fn chw_to_hwc(chw: &[u8], h: usize, w: usize) -> Vec<u8> {
+    let plane = h * w;
+    let mut out = vec![0u8; chw.len()];
+    for i in 0..plane {
+        out[3 * i] = chw[i];
+        out[3 * i + 1] = chw[plane + i];
+        out[3 * i + 2] = chw[2 * plane + i];
+    }
+    out
+}

@@ -1,0 +1,56 @@
+//! The task interface and the registry of tasks by name. A new MuJoCo task is a model file
+//! in assets/ and a file implementing [`Task`], registered in [`TASKS`].
+
+use rand::rngs::StdRng;
+
+use super::EnvError;
+use super::cartpole::Cartpole;
+use crate::render::Physics;
+
+/// A control task on a MuJoCo model: reset distribution, reward, state observation.
+pub trait Task: Send {
+    /// The registry name, e.g. `cartpole_swingup`.
+    fn name(&self) -> &'static str;
+    /// The MJCF model text.
+    fn model_xml(&self) -> &'static str;
+    /// The camera pixel agents see.
+    fn camera(&self) -> &'static str {
+        "fixed"
+    }
+    /// Episode length in physics steps (the time limit; not a terminal state).
+    fn episode_physics_steps(&self) -> usize {
+        1000
+    }
+    /// Length of the state observation.
+    fn state_dim(&self) -> usize;
+    /// Sample the initial state (physics was reset to the model's defaults before).
+    fn initialize_episode(&self, physics: &mut Physics, rng: &mut StdRng);
+    /// Write the state observation into `out` (cleared first).
+    fn state_observation(&self, physics: &Physics, out: &mut Vec<f32>);
+    /// The reward of the current state, computed after a physics step.
+    fn reward(&self, physics: &Physics) -> f64;
+}
+
+type Maker = fn() -> Box<dyn Task>;
+
+/// All registered tasks: (name, constructor, one-line description).
+pub const TASKS: &[(&str, Maker, &str)] = &[
+    ("cartpole_swingup", || Box::new(Cartpole::new(true, false)), "swing the pole up from hanging and balance it (dense reward)"),
+    ("cartpole_balance", || Box::new(Cartpole::new(false, false)), "keep the near-upright pole balanced (dense reward)"),
+    ("cartpole_swingup_sparse", || Box::new(Cartpole::new(true, true)), "swing-up, reward 1 only when upright and centred"),
+    ("cartpole_balance_sparse", || Box::new(Cartpole::new(false, true)), "balance, reward 1 only when upright and centred"),
+];
+
+/// The registered task names.
+pub fn task_names() -> Vec<&'static str> {
+    TASKS.iter().map(|t| t.0).collect()
+}
+
+/// Make a task by name; an unknown name lists the known ones.
+pub fn make_task(name: &str) -> Result<Box<dyn Task>, EnvError> {
+    TASKS
+        .iter()
+        .find(|t| t.0 == name)
+        .map(|t| (t.1)())
+        .ok_or_else(|| EnvError::UnknownTask { name: name.to_string(), known: task_names().join(", ") })
+}
