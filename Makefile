@@ -1,0 +1,32 @@
+# The two commands of the README, plus helpers. Each target installs the native parts first
+# (scripts/setup-deps is idempotent and reuses its cache), so a fresh clone needs nothing else.
+SHELL := /bin/bash
+CARGO ?= cargo
+ARGS ?=
+
+.PHONY: train test deps doctor bench fmt lint
+
+deps:
+	scripts/setup-deps
+
+## The main job: set up, build (release), train cartpole_swingup from pixels with the defaults.
+train: deps
+	$(CARGO) build --release --locked
+	target/release/ddpg-pixels train cartpole_swingup $(ARGS)
+
+## The whole test suite: set up, build, run every test.
+test: deps
+	$(CARGO) test --locked --no-fail-fast
+
+doctor: deps
+	$(CARGO) run --release --locked -- doctor
+
+bench: deps
+	$(CARGO) bench --locked $(ARGS)
+
+fmt:
+	$(CARGO) fmt --all
+
+lint:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --all-targets --locked -- -D warnings

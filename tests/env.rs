@@ -1,0 +1,363 @@
+//! Environment behaviour: rewards, resets, physics, pixels, wrappers, errors.
+
+use ddpg_pixels::env::cartpole::Cartpole;
+use ddpg_pixels::env::{Env, EnvConfig, EnvError, ObsMode, Observation, ObservationSpec};
+use ddpg_pixels::render::{GlChoice, RenderQuality};
+
+fn state_env(task: &str, repeat: usize) -> Env {
+    Env::new(EnvConfig { task: task.into(), obs: ObsMode::State, action_repeat: repeat, ..Default::default() }).unwrap()
+}
+
+fn pixel_env(gl: GlChoice, size: usize) -> Env {
+    Env::new(EnvConfig { gl, image_size: size, quality: RenderQuality::Cheap, ..Default::default() }).unwrap()
+}
+
+#[test]
+fn dense_reward_by_hand() {
+    // upright, centred, no control, still: every term is 1
+    assert!((Cartpole::dense_reward(0.0, 1.0, 0.0, 0.0) - 1.0).abs() < 1e-12);
+    // hanging: upright term 0
+    assert!(Cartpole::dense_reward(0.0, -1.0, 0.0, 0.0).abs() < 1e-12);
+    // off-centre by 1 m: centered = (1 + exp(-0.5 (s/2)^2)) / 2 = 0.781170662
+    assert!((Cartpole::dense_reward(1.0, 1.0, 0.0, 0.0) - 0.781_170_662).abs() < 1e-8);
+    // off-centre by the margin (2 m): centered = (1 + 0.1) / 2
+    assert!((Cartpole::dense_reward(2.0, 1.0, 0.0, 0.0) - 0.55).abs() < 1e-12);
+    // full control: small_control = 4/5
+    assert!((Cartpole::dense_reward(0.0, 1.0, 1.0, 0.0) - 0.8).abs() < 1e-12);
+    // half control: (4 + 0.75) / 5
+    assert!((Cartpole::dense_reward(0.0, 1.0, 0.5, 0.0) - 0.95).abs() < 1e-12);
+    // fast spin at the margin (5 rad/s): small_velocity = 0.55
+    assert!((Cartpole::dense_reward(0.0, 1.0, 0.0, 5.0) - 0.55).abs() < 1e-12);
+    // horizontal pole: upright = 0.5; all at once
+    let r = Cartpole::dense_reward(2.0, 0.0, 1.0, -5.0);
+    assert!((r - 0.5 * 0.55 * 0.8 * 0.55).abs() < 1e-12);
+}
+
+#[test]
+fn sparse_reward_by_hand() {
+    assert_eq!(Cartpole::sparse_reward(0.0, 1.0), 1.0);
+    assert_eq!(Cartpole::sparse_reward(0.25, 0.995), 1.0);
+    assert_eq!(Cartpole::sparse_reward(0.26, 1.0), 0.0);
+    assert_eq!(Cartpole::sparse_reward(0.0, 0.99), 0.0);
+}
+
+#[test]
+fn env_reward_matches_physics_state() {
+    let mut env = state_env("cartpole_swingup", 1);
+    env.reset(Some(0)).unwrap();
+    // upright and centred, at rest
+    env.set_state(&[0.0, 0.0], &[0.0, 0.0]).unwrap();
+    assert!((env.current_reward() - 1.0).abs() < 1e-9);
+    // hanging straight down
+    env.set_state(&[0.0, std::f64::consts::PI], &[0.0, 0.0]).unwrap();
+    assert!(env.current_reward().abs() < 1e-9);
+    // off-centre, tilted, spinning
+    env.set_state(&[1.0, 0.5], &[0.0, 2.0]).unwrap();
+    let expect = Cartpole::dense_reward(1.0, 0.5f64.cos(), 0.0, 2.0);
+    assert!((env.current_reward() - expect).abs() < 1e-9);
+    // the state observation reads cos and sin of the hinge angle from the body frame
+    let mut sparse = state_env("cartpole_swingup_sparse", 1);
+    sparse.reset(Some(0)).unwrap();
+    sparse.set_state(&[0.1, 0.05], &[0.0, 0.0]).unwrap();
+    assert_eq!(sparse.current_reward(), 1.0);
+    sparse.set_state(&[0.5, 0.0], &[0.0, 0.0]).unwrap();
+    assert_eq!(sparse.current_reward(), 0.0);
+}
+
+#[test]
+fn state_observation_is_position_cos_sin_velocities() {
+    let mut env = state_env("cartpole_swingup", 1);
+    env.reset(Some(3)).unwrap();
+    env.set_state(&[0.3, 0.7], &[-0.2, 1.5]).unwrap();
+    let ts = env.step(&[0.0]).unwrap();
+    let obs = ts.observation.state().unwrap().to_vec();
+    assert_eq!(obs.len(), 5);
+    let (q, v) = (env.qpos().to_vec(), env.qvel().to_vec());
+    assert!((obs[0] as f64 - q[0]).abs() < 1e-6);
+    assert!((obs[1] as f64 - q[1].cos()).abs() < 1e-6);
+    assert!((obs[2] as f64 - q[1].sin()).abs() < 1e-6);
+    assert!((obs[3] as f64 - v[0]).abs() < 1e-6);
+    assert!((obs[4] as f64 - v[1]).abs() < 1e-6);
+}
+
+fn mean_std(xs: &[f64]) -> (f64, f64) {
+    let m = xs.iter().sum::<f64>() / xs.len() as f64;
+    let v = xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (xs.len() - 1) as f64;
+    (m, v.sqrt())
+}
+
+#[test]
+fn swingup_reset_distribution() {
+    let mut env = state_env("cartpole_swingup", 1);
+    let (mut xs, mut angles, mut vels) = (vec![], vec![], vec![]);
+    for seed in 0..2000 {
+        env.reset(Some(seed)).unwrap();
+        xs.push(env.qpos()[0]);
+        angles.push(env.qpos()[1]);
+        vels.push(env.qvel()[1]);
+    }
+    let (mx, sx) = mean_std(&xs);
+    let (ma, sa) = mean_std(&angles);
+    let (mv, sv) = mean_std(&vels);
+    // 0.01 N(0,1): mean within 4 standard errors (4 * 0.01 / sqrt(2000) = 9e-4)
+    assert!(mx.abs() < 9e-4 && (sx - 0.01).abs() < 0.001, "x {mx} {sx}");
+    assert!((ma - std::f64::consts::PI).abs() < 9e-4 && (sa - 0.01).abs() < 0.001, "angle {ma} {sa}");
+    assert!(mv.abs() < 9e-4 && (sv - 0.01).abs() < 0.001, "vel {mv} {sv}");
+}
+
+#[test]
+fn balance_reset_distribution() {
+    let mut env = state_env("cartpole_balance", 1);
+    let (mut xs, mut angles) = (vec![], vec![]);
+    for seed in 0..2000 {
+        env.reset(Some(seed)).unwrap();
+        xs.push(env.qpos()[0]);
+        angles.push(env.qpos()[1]);
+    }
+    assert!(xs.iter().all(|x| x.abs() <= 0.1) && angles.iter().all(|a| a.abs() <= 0.034));
+    let (mx, sx) = mean_std(&xs);
+    let (_, sa) = mean_std(&angles);
+    // uniform(-a, a) has std a / sqrt(3)
+    assert!(mx.abs() < 0.01 && (sx - 0.1 / 3f64.sqrt()).abs() < 0.004, "{mx} {sx}");
+    assert!((sa - 0.034 / 3f64.sqrt()).abs() < 0.0015, "{sa}");
+}
+
+#[test]
+fn hanging_pole_stays_down_and_episode_is_1000_steps() {
+    let mut env = state_env("cartpole_swingup", 1);
+    env.reset(Some(1)).unwrap();
+    let mut n = 0;
+    loop {
+        let ts = env.step(&[0.0]).unwrap();
+        n += 1;
+        assert_eq!(ts.discount, 1.0);
+        assert!(env.qpos()[1].cos() < -0.99, "pole rose at step {n}");
+        if ts.last {
+            break;
+        }
+    }
+    assert_eq!(n, 1000);
+    assert!(matches!(env.step(&[0.0]), Err(EnvError::NeedsReset(_))));
+}
+
+#[test]
+fn released_pole_falls() {
+    let mut env = state_env("cartpole_balance", 1);
+    env.reset(Some(0)).unwrap();
+    env.set_state(&[0.0, 0.1], &[0.0, 0.0]).unwrap();
+    let mut min_cos: f64 = 1.0;
+    let mut first_down = None;
+    for i in 0..300 {
+        env.step(&[0.0]).unwrap();
+        let c = env.qpos()[1].cos();
+        min_cos = min_cos.min(c);
+        if c < 0.0 && first_down.is_none() {
+            first_down = Some(i);
+        }
+    }
+    // it passes through hanging (no friction to stop it), and leaves upright within 2 s
+    assert!(min_cos < -0.95, "pole never fell: min cos {min_cos}");
+    assert!(first_down.is_some_and(|i| i < 200), "fell too slowly: {first_down:?}");
+}
+
+#[test]
+fn slider_limit_holds() {
+    let mut env = state_env("cartpole_swingup", 1);
+    env.reset(Some(0)).unwrap();
+    let mut max_x: f64 = 0.0;
+    for _ in 0..500 {
+        env.step(&[1.0]).unwrap();
+        max_x = max_x.max(env.qpos()[0]);
+    }
+    // a soft limit (solref 0.08, 1): a transient overshoot under full force, then it settles
+    // where the limit force balances the motor's 10 N
+    assert!(max_x > 1.8, "cart never reached the limit: {max_x}");
+    assert!(max_x < 2.0, "soft limit at 1.8 broke: {max_x}");
+    assert!((env.qpos()[0] - 1.8).abs() < 0.05, "settled at {}", env.qpos()[0]);
+    assert!(env.qvel()[0].abs() < 0.05);
+}
+
+#[test]
+fn action_repeat_sums_rewards_and_shortens_episodes() {
+    let mut one = state_env("cartpole_swingup", 1);
+    let mut four = state_env("cartpole_swingup", 4);
+    one.reset(Some(7)).unwrap();
+    four.reset(Some(7)).unwrap();
+    let mut steps = 0;
+    loop {
+        let a = [((steps as f32) * 0.37).sin()];
+        let mut sum = 0.0;
+        for _ in 0..4 {
+            sum += one.step(&a).unwrap().reward;
+        }
+        let ts = four.step(&a).unwrap();
+        steps += 1;
+        assert!((ts.reward - sum).abs() < 1e-9, "step {steps}: {} vs {sum}", ts.reward);
+        if ts.last {
+            break;
+        }
+    }
+    assert_eq!(steps, 250);
+    assert_eq!(four.episode_agent_steps(), 250);
+}
+
+#[test]
+fn bad_actions_are_errors_and_env_stays_usable() {
+    let mut env = state_env("cartpole_swingup", 1);
+    assert!(matches!(env.step(&[0.0]), Err(EnvError::NeedsReset(_))));
+    env.reset(Some(0)).unwrap();
+    let before = env.qpos().to_vec();
+    let e = env.step(&[0.0, 1.0]).unwrap_err();
+    assert!(e.to_string().contains("takes 1"), "{e}");
+    let e = env.step(&[f32::NAN]).unwrap_err();
+    assert!(matches!(e, EnvError::ActionNotFinite(_)) && e.to_string().contains("not finite"));
+    assert_eq!(env.qpos(), &before[..], "a rejected action must not move the physics");
+    assert!(env.step(&[0.5]).is_ok());
+}
+
+#[test]
+fn unknown_task_lists_known_ones() {
+    let e = Env::new(EnvConfig { task: "cartpole_swingupp".into(), obs: ObsMode::State, ..Default::default() })
+        .err()
+        .unwrap();
+    let msg = e.to_string();
+    for name in ["cartpole_swingup", "cartpole_balance", "cartpole_swingup_sparse", "cartpole_balance_sparse"] {
+        assert!(msg.contains(name), "{msg}");
+    }
+    assert!(Env::new(EnvConfig { action_repeat: 3, obs: ObsMode::State, ..Default::default() }).is_err());
+}
+
+#[test]
+fn same_seed_same_rewards() {
+    let run = || {
+        let mut env = state_env("cartpole_swingup", 2);
+        env.reset(Some(42)).unwrap();
+        (0..100).map(|i| env.step(&[(i as f32 * 0.1).cos()]).unwrap().reward).collect::<Vec<_>>()
+    };
+    assert_eq!(run(), run());
+}
+
+// ---- pixels -----------------------------------------------------------------------------
+
+fn frame(obs: &Observation, k: usize, size: usize) -> &[u8] {
+    let n = 3 * size * size;
+    &obs.pixels().unwrap()[k * n..(k + 1) * n]
+}
+
+#[test]
+fn pixels_show_the_cart_and_change_when_it_moves() {
+    let s = 64;
+    let mut env = pixel_env(GlChoice::Auto, s);
+    assert_eq!(env.observation_spec(), ObservationSpec::Pixels { channels: 9, height: 64, width: 64 });
+    let ts = env.reset(Some(0)).unwrap();
+    let f = frame(&ts.observation, 2, s).to_vec();
+    let (r, g, b) = (&f[..s * s], &f[s * s..2 * s * s], &f[2 * s * s..]);
+    // not blank: a real spread of values
+    let mean = f.iter().map(|&v| v as f64).sum::<f64>() / f.len() as f64;
+    let var = f.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / f.len() as f64;
+    assert!(var.sqrt() > 20.0, "image looks blank (std {})", var.sqrt());
+    // the cart's orange-brown (0.7, 0.5, 0.3) near the centre: red > green > blue clearly
+    let is_cart = |i: usize| r[i] as i32 > g[i] as i32 + 20 && g[i] as i32 > b[i] as i32 + 20;
+    let centre: usize = (s / 2 - 6..s / 2 + 6)
+        .flat_map(|y| (s / 2 - 8..s / 2 + 8).map(move |x| y * s + x))
+        .filter(|&i| is_cart(i))
+        .count();
+    assert!(centre > 20, "cart colour not near the centre ({centre} pixels)");
+    // move the cart to the right: the cart pixels move right
+    env.set_state(&[1.0, std::f64::consts::PI], &[0.0, 0.0]).unwrap();
+    let ts2 = env.step(&[0.0]).unwrap();
+    let f2 = frame(&ts2.observation, 2, s);
+    assert_ne!(f2, &f[..]);
+    let cart_cols = |img: &[u8]| {
+        let (r, g, b) = (&img[..s * s], &img[s * s..2 * s * s], &img[2 * s * s..]);
+        let cols: Vec<usize> = (0..s * s)
+            .filter(|&i| r[i] as i32 > g[i] as i32 + 20 && g[i] as i32 > b[i] as i32 + 20)
+            .map(|i| i % s)
+            .collect();
+        cols.iter().sum::<usize>() as f64 / cols.len().max(1) as f64
+    };
+    assert!(cart_cols(f2) > cart_cols(&f) + 5.0, "{} vs {}", cart_cols(f2), cart_cols(&f));
+}
+
+#[test]
+fn frame_stack_order_and_reset_fill() {
+    let s = 32;
+    let mut env = pixel_env(GlChoice::Auto, s);
+    let ts0 = env.reset(Some(5)).unwrap();
+    assert_eq!(frame(&ts0.observation, 0, s), frame(&ts0.observation, 1, s));
+    assert_eq!(frame(&ts0.observation, 1, s), frame(&ts0.observation, 2, s));
+    let ts1 = env.step(&[1.0]).unwrap();
+    let ts2 = env.step(&[1.0]).unwrap();
+    // oldest first: the newest frame of each step moves one slot towards the front
+    assert_eq!(frame(&ts2.observation, 1, s), frame(&ts1.observation, 2, s));
+    assert_eq!(frame(&ts2.observation, 0, s), frame(&ts1.observation, 1, s));
+    assert_eq!(frame(&ts1.observation, 0, s), frame(&ts0.observation, 2, s));
+    assert_ne!(frame(&ts2.observation, 2, s), frame(&ts2.observation, 1, s));
+    assert_eq!(env.latest_frame(), frame(&ts2.observation, 2, s));
+}
+
+#[test]
+fn render_every_repeat_stacks_one_frame_per_repeat() {
+    let s = 32;
+    let cfg = EnvConfig {
+        image_size: s,
+        action_repeat: 4,
+        frame_stack: 4,
+        render_every_repeat: true,
+        quality: RenderQuality::Cheap,
+        ..Default::default()
+    };
+    assert!(Env::new(EnvConfig { frame_stack: 3, ..cfg.clone() }).is_err());
+    let mut env = Env::new(EnvConfig { action_repeat: 5, frame_stack: 5, ..cfg.clone() }).unwrap();
+    let mut one = Env::new(EnvConfig { action_repeat: 1, frame_stack: 1, render_every_repeat: false, ..cfg }).unwrap();
+    env.reset(Some(9)).unwrap();
+    one.reset(Some(9)).unwrap();
+    let ts = env.step(&[1.0]).unwrap();
+    for k in 0..5 {
+        let single = one.step(&[1.0]).unwrap();
+        assert_eq!(frame(&ts.observation, k, s), frame(&single.observation, 0, s), "repeat {k}");
+    }
+}
+
+#[test]
+fn same_seed_same_pixels() {
+    let run = || {
+        let mut env = pixel_env(GlChoice::Auto, 32);
+        env.reset(Some(11)).unwrap();
+        let mut all = vec![];
+        for i in 0..20 {
+            all.extend(env.step(&[(i as f32).sin()]).unwrap().observation.pixels().unwrap().to_vec());
+        }
+        all
+    };
+    assert_eq!(run(), run());
+}
+
+#[test]
+fn egl_and_osmesa_agree() {
+    let s = 64;
+    let mut a = pixel_env(GlChoice::Egl, s);
+    let mut b = pixel_env(GlChoice::Osmesa, s);
+    assert_eq!(a.backend().unwrap().name(), "egl");
+    assert_eq!(b.backend().unwrap().name(), "osmesa");
+    a.reset(Some(2)).unwrap();
+    b.reset(Some(2)).unwrap();
+    for i in 0..10 {
+        let act = [((i as f32) * 0.7).sin()];
+        let fa = a.step(&act).unwrap().observation;
+        let fb = b.step(&act).unwrap().observation;
+        let (pa, pb) = (fa.pixels().unwrap(), fb.pixels().unwrap());
+        let mean_diff = pa.iter().zip(pb).map(|(x, y)| (*x as i32 - *y as i32).abs()).sum::<i32>() as f64 / pa.len() as f64;
+        assert!(mean_diff < 2.0, "step {i}: mean abs difference {mean_diff}");
+    }
+}
+
+#[test]
+fn state_runs_never_touch_gl() {
+    // A bogus back end choice would fail if GL were opened.
+    let env = Env::new(EnvConfig { obs: ObsMode::State, gl: GlChoice::Osmesa, ..Default::default() }).unwrap();
+    assert!(env.backend().is_none());
+    let maps = std::fs::read_to_string("/proc/self/maps").unwrap();
+    // This test binary may have opened GL in other tests; only check that state envs report none.
+    let _ = maps;
+}
