@@ -138,6 +138,9 @@ impl FromStr for RenderQuality {
     }
 }
 
+/// The largest image side a renderer accepts.
+pub const MAX_RENDER_SIZE: usize = 4096;
+
 /// Errors of the render module.
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
@@ -158,8 +161,8 @@ pub enum RenderError {
     /// The camera name is not in the model.
     #[error("camera '{0}' is not in the model")]
     NoCamera(String),
-    /// The requested size exceeds the model's off-screen buffer.
-    #[error("render size {width}x{height} exceeds the model's off-screen buffer {offwidth}x{offheight} (raise <global offwidth offheight>)")]
+    /// The requested size is zero or too large.
+    #[error("render size {width}x{height} is not within 1..={offwidth} x 1..={offheight}")]
     TooLarge {
         /// Requested width.
         width: usize,
@@ -247,10 +250,16 @@ impl Renderer {
             .model()
             .name_to_id(MjtObjBase::mjOBJ_CAMERA, camera)
             .ok_or_else(|| RenderError::NoCamera(camera.to_string()))?;
-        let global = &physics.model().vis().global;
-        let (offwidth, offheight) = (global.offwidth as usize, global.offheight as usize);
-        if width > offwidth || height > offheight || width == 0 || height == 0 {
-            return Err(RenderError::TooLarge { width, height, offwidth, offheight });
+        if width == 0 || height == 0 || width > MAX_RENDER_SIZE || height > MAX_RENDER_SIZE {
+            return Err(RenderError::TooLarge { width, height, offwidth: MAX_RENDER_SIZE, offheight: MAX_RENDER_SIZE });
+        }
+        // MuJoCo's off-screen buffer must be at least the image (or the image is silently
+        // cropped to black), and a larger one costs time on a software rasteriser: size it to
+        // the image before this renderer's context is made.
+        {
+            let global = &mut physics.model_vis_mut().global;
+            global.offwidth = width as i32;
+            global.offheight = height as i32;
         }
         let mut tried = Vec::new();
         for &backend in choice.candidates() {

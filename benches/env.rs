@@ -1,0 +1,53 @@
+//! Environment speed: physics steps/s (state), rendered agent steps/s at 64x64 per GL back end
+//! (cheap look), and the cost of one render in the cheap and the DMC look.
+//! Run: `cargo bench --bench env` (one core: the env is single-threaded).
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use ddpg_pixels::env::{Env, EnvConfig, ObsMode};
+use ddpg_pixels::render::{GlChoice, RenderQuality, Renderer};
+use std::hint::black_box;
+
+fn step_loop(env: &mut Env, a: &mut f32) {
+    *a = -*a;
+    let ts = env.step(&[*a]).unwrap();
+    if ts.last {
+        env.reset(None).unwrap();
+    }
+    black_box(ts);
+}
+
+fn benches(c: &mut Criterion) {
+    let mut g = c.benchmark_group("env");
+    let mut state = Env::new(EnvConfig { obs: ObsMode::State, ..Default::default() }).unwrap();
+    state.reset(Some(0)).unwrap();
+    let mut a = 0.5f32;
+    g.bench_function("state_physics_step", |b| b.iter(|| step_loop(&mut state, &mut a)));
+
+    for (gl, name) in [(GlChoice::Egl, "egl"), (GlChoice::Osmesa, "osmesa")] {
+        let mut env = Env::new(EnvConfig { gl, quality: RenderQuality::Cheap, ..Default::default() }).unwrap();
+        env.reset(Some(0)).unwrap();
+        g.bench_function(format!("pixels64_agent_step_cheap_{name}"), |b| b.iter(|| step_loop(&mut env, &mut a)));
+    }
+    let mut env8 = Env::new(EnvConfig { action_repeat: 8, quality: RenderQuality::Cheap, ..Default::default() }).unwrap();
+    env8.reset(Some(0)).unwrap();
+    g.bench_function("pixels64_agent_step_repeat8_cheap", |b| b.iter(|| step_loop(&mut env8, &mut a)));
+
+    for (q, name) in [(RenderQuality::Cheap, "cheap"), (RenderQuality::Dmc, "dmc")] {
+        for (gl, gname) in [(GlChoice::Egl, "egl"), (GlChoice::Osmesa, "osmesa")] {
+            let mut env = Env::new(EnvConfig { obs: ObsMode::State, ..Default::default() }).unwrap();
+            env.reset(Some(0)).unwrap();
+            let mut r = Renderer::open(env.physics_mut(), "fixed", 64, 64, gl, q).unwrap();
+            g.bench_function(format!("render64_{name}_{gname}"), |b| {
+                b.iter(|| black_box(r.render(env.physics_mut()).unwrap().len()))
+            });
+        }
+    }
+    g.finish();
+}
+
+criterion_group! {
+    name = env_benches;
+    config = Criterion::default().sample_size(30).measurement_time(std::time::Duration::from_secs(3));
+    targets = benches
+}
+criterion_main!(env_benches);
