@@ -7,3 +7,8 @@
 pub mod doctor;
 pub mod env;
 pub mod render;
+pub mod agent;
+pub mod cli;
+pub mod replay;
+pub mod report;
+pub mod train;

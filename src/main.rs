@@ -1,7 +1,15 @@
+//! The `ddpg-pixels` command line: a thin layer over the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
 use clap::{Parser, Subcommand};
+use ddpg_pixels::cli;
+use ddpg_pixels::env::ObsMode;
+use ddpg_pixels::render::GlChoice;
 
 #[derive(Parser)]
-#[command(name = "ddpg-pixels", version, about = "DDPG from pixels on MuJoCo, headless")]
+#[command(name = "ddpg-pixels", version, about = "DDPG from pixels (and from state) on MuJoCo, headless", long_about = None)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -9,17 +17,153 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Train an agent on a task; writes a run directory (config, metrics, checkpoints, videos, plots).
+    Train {
+        /// Task name (see `ddpg-pixels tasks`).
+        task: String,
+        /// Observation: pixels (3 stacked RGB frames) or state (the task's state vector).
+        #[arg(long, default_value = "pixels")]
+        obs: ObsMode,
+        /// Hyperparameter preset: default (tuned for fast CPU learning) or paper (Lillicrap et al. 2016).
+        #[arg(long, default_value = "default")]
+        preset: String,
+        /// Environment (physics) steps to train for, whatever the action repeat [preset: 100000].
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Seed of networks, exploration, replay sampling and episode starts [default: 1].
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Run directory [default: runs/TASK_OBS_PRESET_seedS, with -2, -3... if taken].
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Overwrite an existing run directory.
+        #[arg(long)]
+        force: bool,
+        /// GL back end for pixels: egl or osmesa [default: $MUJOCO_GL, else egl then osmesa].
+        #[arg(long)]
+        gl: Option<GlChoice>,
+        /// Compute device: auto, cpu, cuda or cuda:N [default: auto].
+        #[arg(long)]
+        device: Option<String>,
+        /// A TOML file of settings (same keys as a run's config.toml) applied over the preset.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override one setting, e.g. --set agent.batch_size=64 --set env.action_repeat=4 (repeatable).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Continue the stopped run in DIR from its latest checkpoint (--steps may extend it).
+        #[arg(long, value_name = "DIR")]
+        resume: Option<PathBuf>,
+        /// A real but tiny run (2000 env steps, small batch, one evaluation and video) for CI.
+        #[arg(long)]
+        smoke: bool,
+        /// Plain log lines instead of a progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Evaluate a trained policy (deterministic) and print the mean and spread of returns.
+    Eval {
+        /// A run directory or a checkpoint file (agent.ckpt) inside one.
+        run: PathBuf,
+        /// Episodes to run.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Also write a video of the first episode to RUN/videos/.
+        #[arg(long)]
+        video: bool,
+        /// Which checkpoint of a run directory: best or latest.
+        #[arg(long, default_value = "best")]
+        checkpoint: String,
+    },
+    /// Record rollout videos of a policy (a checkpoint, or random actions) at a viewing size.
+    Record {
+        /// Task name.
+        task: String,
+        /// A run directory or checkpoint file, or `random`.
+        #[arg(long, default_value = "random")]
+        policy: String,
+        /// Episodes to record.
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Video side in pixels (the agent still sees its own image size).
+        #[arg(long, default_value_t = 256)]
+        size: usize,
+        /// Output directory for the videos.
+        #[arg(long, default_value = "videos")]
+        out: PathBuf,
+        /// GL back end: egl or osmesa.
+        #[arg(long)]
+        gl: Option<GlChoice>,
+        /// Seed of the episodes.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Compare runs (pixels vs state): a table and a learning-curve plot over seeds.
+    Compare {
+        /// Run directories.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// Env steps at which to report returns (comma-separated).
+        #[arg(long, default_value = "50000,100000", value_delimiter = ',')]
+        at: Vec<u64>,
+        /// A CSV of published curves to plot beside ours (columns agent,frame,episode_reward), e.g. results/anchors/drqv2_cartpole_swingup.csv.
+        #[arg(long)]
+        anchor: Option<PathBuf>,
+        /// Where to write compare.png and compare.md.
+        #[arg(long, default_value = ".")]
+        out: PathBuf,
+    },
+    /// List the registered tasks.
+    Tasks,
     /// Print the versions and capabilities found (libtorch, CUDA, MuJoCo, GL back ends).
     Doctor,
 }
 
-fn main() {
+fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().collect();
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
+        Command::Train { task, obs, preset, steps, seed, out, force, gl, device, config, sets, resume, smoke, quiet } => {
+            cli::train(cli::TrainArgs {
+                task,
+                obs,
+                preset,
+                steps,
+                seed,
+                out,
+                force,
+                gl,
+                device,
+                config,
+                sets,
+                resume,
+                smoke,
+                quiet,
+                command: args.join(" "),
+            })
+        }
+        Command::Eval { run, episodes, video, checkpoint } => cli::eval(&run, episodes, video, &checkpoint),
+        Command::Record { task, policy, episodes, size, out, gl, seed } => {
+            cli::record(&task, &policy, episodes, size, &out, gl, seed)
+        }
+        Command::Compare { runs, at, anchor, out } => cli::compare(&runs, &at, anchor.as_deref(), &out),
+        Command::Tasks => {
+            for (name, _, about) in ddpg_pixels::env::TASKS {
+                println!("{name:<26} {about}");
+            }
+            Ok(())
+        }
         Command::Doctor => {
             let (text, ok) = ddpg_pixels::doctor::report();
             print!("{text}");
-            std::process::exit(if ok { 0 } else { 1 });
+            if ok { Ok(()) } else { Err(cli::CliError::Runtime("doctor found missing pieces (see above)".into())) }
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.code())
         }
     }
 }

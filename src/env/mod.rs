@@ -436,9 +436,76 @@ impl Env {
         self.task.reward(&self.physics)
     }
 
-    /// The RNG state for resume is the seed stream; this reseeds it explicitly.
-    pub fn reseed(&mut self, seed: u64) {
-        self.rng = StdRng::seed_from_u64(seed);
+    /// Everything needed to continue the current episode exactly (for resume): physics
+    /// state, step count and the frame stack. The env RNG is only used at reset, and the
+    /// train loop reseeds every episode, so it is not part of the snapshot.
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot {
+            qpos: self.physics.qpos().to_vec(),
+            qvel: self.physics.qvel().to_vec(),
+            ctrl: self.physics.ctrl().to_vec(),
+            time: self.physics.ffi().time,
+            physics_steps: self.physics_steps,
+            needs_reset: self.needs_reset,
+            stack: self.stack.clone(),
+        }
+    }
+
+    /// Continue from a snapshot taken of an env with the same configuration.
+    pub fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
+        if snap.ctrl.len() != self.physics.ctrl().len() || (!snap.stack.is_empty() && self.renderer.is_some() && snap.stack.len() != 3 * self.cfg.frame_stack * self.cfg.image_size * self.cfg.image_size) {
+            return Err(EnvError::BadConfig("snapshot is from an env of another shape".into()));
+        }
+        self.set_state(&snap.qpos, &snap.qvel)?;
+        self.physics.ctrl_mut().copy_from_slice(&snap.ctrl);
+        // SAFETY: time is a plain f64 field of mjData.
+        unsafe { self.physics.ffi_mut().time = snap.time };
+        self.physics_steps = snap.physics_steps;
+        self.needs_reset = snap.needs_reset;
+        self.stack = snap.stack.clone();
+        Ok(())
+    }
+}
+
+/// A saved mid-episode env state (see [`Env::snapshot`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvSnapshot {
+    /// Joint positions.
+    pub qpos: Vec<f64>,
+    /// Joint velocities.
+    pub qvel: Vec<f64>,
+    /// Controls.
+    pub ctrl: Vec<f64>,
+    /// Simulation time.
+    pub time: f64,
+    /// Physics steps done in the episode.
+    pub physics_steps: usize,
+    /// Whether the episode had ended.
+    pub needs_reset: bool,
+    /// The frame stack (pixels), empty for state.
+    #[serde(with = "serde_bytes_b64")]
+    pub stack: Vec<u8>,
+}
+
+mod serde_bytes_b64 {
+    //! Frame bytes in JSON as a hex string (compact enough for one 9x64x64 stack).
+    use serde::{Deserialize, Deserializer, Serializer};
+    pub fn serialize<S: Serializer>(v: &[u8], s: S) -> Result<S::Ok, S::Error> {
+        let mut out = String::with_capacity(v.len() * 2);
+        for b in v {
+            out.push_str(&format!("{b:02x}"));
+        }
+        s.serialize_str(&out)
+    }
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
+        let s = String::deserialize(d)?;
+        if s.len() % 2 != 0 {
+            return Err(serde::de::Error::custom("odd hex length"));
+        }
+        (0..s.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).map_err(serde::de::Error::custom))
+            .collect()
     }
 }
 

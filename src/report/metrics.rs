@@ -1,0 +1,163 @@
+//! Metrics of a run: `metrics.csv` and `metrics.jsonl` (one row per training episode and per
+//! evaluation) and the same scalars as TensorBoard events under `tb/`.
+
+use std::fs::{File, OpenOptions};
+use std::io::{self, BufRead, BufReader, Write};
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::tboard::EventWriter;
+
+/// One finished training episode.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainRow {
+    /// Env steps so far.
+    pub step: u64,
+    /// Episode index (from 0).
+    pub episode: u64,
+    /// Episode return.
+    pub episode_return: f64,
+    /// Mean critic loss over the episode's updates (NaN before updates start).
+    pub critic_loss: f64,
+    /// Mean actor loss.
+    pub actor_loss: f64,
+    /// Mean Q of the sampled batches.
+    pub q_mean: f64,
+    /// Env steps per second over the episode (wall-clock, including updates).
+    pub fps: f64,
+    /// Seconds since the run started (excluding time before a resume).
+    pub wall: f64,
+}
+
+/// One evaluation.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct EvalRow {
+    /// Env steps so far.
+    pub step: u64,
+    /// Mean return over the evaluation episodes.
+    pub mean: f64,
+    /// Standard deviation of the returns.
+    pub std: f64,
+    /// Lowest return.
+    pub min: f64,
+    /// Highest return.
+    pub max: f64,
+    /// Episodes.
+    pub episodes: usize,
+    /// Seconds since the run started.
+    pub wall: f64,
+}
+
+const CSV_HEADER: &str = "kind,step,episode,return,critic_loss,actor_loss,q_mean,fps,eval_mean,eval_std,eval_min,eval_max,wall";
+
+/// Appends rows to the metrics files of a run directory.
+pub struct MetricsWriter {
+    csv: File,
+    jsonl: File,
+    tb: Option<EventWriter>,
+}
+
+impl MetricsWriter {
+    /// Open (append) the metrics of a run directory; TensorBoard events go to `dir/tb`.
+    pub fn open(dir: &Path) -> io::Result<MetricsWriter> {
+        let csv_path = dir.join("metrics.csv");
+        let new = !csv_path.exists();
+        let mut csv = OpenOptions::new().create(true).append(true).open(&csv_path)?;
+        if new {
+            writeln!(csv, "{CSV_HEADER}")?;
+        }
+        let jsonl = OpenOptions::new().create(true).append(true).open(dir.join("metrics.jsonl"))?;
+        let tb = EventWriter::create(&dir.join("tb")).ok();
+        Ok(MetricsWriter { csv, jsonl, tb })
+    }
+
+    /// Record a training episode.
+    pub fn train(&mut self, r: &TrainRow) -> io::Result<()> {
+        writeln!(
+            self.csv,
+            "train,{},{},{:.3},{:.6},{:.6},{:.4},{:.1},,,,,{:.1}",
+            r.step, r.episode, r.episode_return, r.critic_loss, r.actor_loss, r.q_mean, r.fps, r.wall
+        )?;
+        let mut v = serde_json::to_value(r).expect("row serialises");
+        v["kind"] = "train".into();
+        writeln!(self.jsonl, "{v}")?;
+        if let Some(tb) = &mut self.tb {
+            let s = r.step as i64;
+            let _ = tb.scalar("charts/episodic_return", s, r.episode_return as f32);
+            if r.critic_loss.is_finite() {
+                let _ = tb.scalar("losses/critic", s, r.critic_loss as f32);
+                let _ = tb.scalar("losses/actor", s, r.actor_loss as f32);
+                let _ = tb.scalar("losses/q_mean", s, r.q_mean as f32);
+            }
+            let _ = tb.scalar("charts/fps", s, r.fps as f32);
+        }
+        self.flush()
+    }
+
+    /// Record an evaluation.
+    pub fn eval(&mut self, r: &EvalRow) -> io::Result<()> {
+        writeln!(
+            self.csv,
+            "eval,{},,,,,,,{:.3},{:.3},{:.3},{:.3},{:.1}",
+            r.step, r.mean, r.std, r.min, r.max, r.wall
+        )?;
+        let mut v = serde_json::to_value(r).expect("row serialises");
+        v["kind"] = "eval".into();
+        writeln!(self.jsonl, "{v}")?;
+        if let Some(tb) = &mut self.tb {
+            let _ = tb.scalar("eval/return_mean", r.step as i64, r.mean as f32);
+            let _ = tb.scalar("eval/return_std", r.step as i64, r.std as f32);
+        }
+        self.flush()
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.csv.flush()?;
+        self.jsonl.flush()?;
+        if let Some(tb) = &mut self.tb {
+            let _ = tb.flush();
+        }
+        Ok(())
+    }
+}
+
+/// The evaluation rows of a run directory's metrics.jsonl, in order.
+pub fn read_eval_rows(dir: &Path) -> io::Result<Vec<EvalRow>> {
+    let f = File::open(dir.join("metrics.jsonl"))?;
+    let mut rows = Vec::new();
+    for line in BufReader::new(f).lines() {
+        let line = line?;
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else { continue };
+        if v.get("kind").and_then(|k| k.as_str()) == Some("eval") {
+            if let Ok(r) = serde_json::from_value::<EvalRow>(v) {
+                rows.push(r);
+            }
+        }
+    }
+    Ok(rows)
+}
+
+/// Drop metrics rows past `step` (a resume continues from its checkpoint's step, so rows
+/// written after that checkpoint by the interrupted run would otherwise repeat).
+pub fn truncate_after(dir: &Path, step: u64) -> io::Result<()> {
+    for (name, is_csv) in [("metrics.csv", true), ("metrics.jsonl", false)] {
+        let path = dir.join(name);
+        let Ok(text) = std::fs::read_to_string(&path) else { continue };
+        let kept: Vec<&str> = text
+            .lines()
+            .filter(|l| {
+                let s = if is_csv {
+                    l.split(',').nth(1).and_then(|s| s.parse::<u64>().ok())
+                } else {
+                    serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_u64())
+                };
+                s.is_none_or(|s| s <= step)
+            })
+            .collect();
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, kept.join("\n") + "\n")?;
+        std::fs::rename(&tmp, &path)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,144 @@
+//! A minimal TensorBoard event-file writer (scalars only): TFRecord framing with masked
+//! CRC-32C, and the few protobuf fields of `Event` and `Summary.Value` that scalars need.
+//! (The `tboard` crate needs `protoc` at build time, which a fresh machine lacks.)
+
+use std::fs::{File, OpenOptions};
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Appends scalar summaries to `events.out.tfevents.<time>.<host>` in a directory.
+pub struct EventWriter {
+    out: BufWriter<File>,
+    path: PathBuf,
+}
+
+impl EventWriter {
+    /// Create a new event file in `dir` (created if missing).
+    pub fn create(dir: &Path) -> io::Result<EventWriter> {
+        std::fs::create_dir_all(dir)?;
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+        let host = std::fs::read_to_string("/etc/hostname").unwrap_or_else(|_| "localhost".into());
+        let path = dir.join(format!("events.out.tfevents.{}.{}", now.as_secs(), host.trim()));
+        let file = OpenOptions::new().create(true).append(true).open(&path)?;
+        let mut w = EventWriter { out: BufWriter::new(file), path };
+        // The first event names the file version.
+        let mut ev = Vec::new();
+        put_double(&mut ev, 1, now.as_secs_f64());
+        put_bytes(&mut ev, 3, b"brain.Event:2");
+        w.record(&ev)?;
+        w.out.flush()?;
+        Ok(w)
+    }
+
+    /// The file written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Write one scalar at a step.
+    pub fn scalar(&mut self, tag: &str, step: i64, value: f32) -> io::Result<()> {
+        let mut val = Vec::new();
+        put_bytes(&mut val, 1, tag.as_bytes());
+        put_float(&mut val, 2, value);
+        let mut summary = Vec::new();
+        put_bytes(&mut summary, 1, &val);
+        let mut ev = Vec::new();
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+        put_double(&mut ev, 1, now.as_secs_f64());
+        put_varint_field(&mut ev, 2, step as u64);
+        put_bytes(&mut ev, 5, &summary);
+        self.record(&ev)
+    }
+
+    /// Flush to disk.
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+
+    fn record(&mut self, data: &[u8]) -> io::Result<()> {
+        let len = (data.len() as u64).to_le_bytes();
+        self.out.write_all(&len)?;
+        self.out.write_all(&masked_crc(&len).to_le_bytes())?;
+        self.out.write_all(data)?;
+        self.out.write_all(&masked_crc(data).to_le_bytes())
+    }
+}
+
+fn put_varint(buf: &mut Vec<u8>, mut v: u64) {
+    while v >= 0x80 {
+        buf.push((v as u8) | 0x80);
+        v >>= 7;
+    }
+    buf.push(v as u8);
+}
+
+fn put_varint_field(buf: &mut Vec<u8>, field: u32, v: u64) {
+    put_varint(buf, (field as u64) << 3);
+    put_varint(buf, v);
+}
+
+fn put_double(buf: &mut Vec<u8>, field: u32, v: f64) {
+    put_varint(buf, ((field as u64) << 3) | 1);
+    buf.extend_from_slice(&v.to_le_bytes());
+}
+
+fn put_float(buf: &mut Vec<u8>, field: u32, v: f32) {
+    put_varint(buf, ((field as u64) << 3) | 5);
+    buf.extend_from_slice(&v.to_le_bytes());
+}
+
+fn put_bytes(buf: &mut Vec<u8>, field: u32, v: &[u8]) {
+    put_varint(buf, ((field as u64) << 3) | 2);
+    put_varint(buf, v.len() as u64);
+    buf.extend_from_slice(v);
+}
+
+/// CRC-32C (Castagnoli), bitwise.
+pub fn crc32c(data: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in data {
+        crc ^= b as u32;
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 { (crc >> 1) ^ 0x82F6_3B78 } else { crc >> 1 };
+        }
+    }
+    !crc
+}
+
+fn masked_crc(data: &[u8]) -> u32 {
+    let c = crc32c(data);
+    (c.rotate_right(15)).wrapping_add(0xa282_ead8)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crc32c_known_value() {
+        // The standard check value of CRC-32C.
+        assert_eq!(crc32c(b"123456789"), 0xE306_9283);
+    }
+
+    #[test]
+    fn records_are_framed() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = EventWriter::create(dir.path()).unwrap();
+        w.scalar("eval/return", 10, 1.5).unwrap();
+        w.flush().unwrap();
+        let bytes = std::fs::read(w.path()).unwrap();
+        // walk the records: length, crc(length), data, crc(data)
+        let mut i = 0;
+        let mut n = 0;
+        while i < bytes.len() {
+            let len = u64::from_le_bytes(bytes[i..i + 8].try_into().unwrap()) as usize;
+            assert_eq!(u32::from_le_bytes(bytes[i + 8..i + 12].try_into().unwrap()), masked_crc(&bytes[i..i + 8]));
+            let data = &bytes[i + 12..i + 12 + len];
+            assert_eq!(u32::from_le_bytes(bytes[i + 12 + len..i + 16 + len].try_into().unwrap()), masked_crc(data));
+            i += 16 + len;
+            n += 1;
+        }
+        assert_eq!(n, 2);
+        assert!(bytes.windows(11).any(|w| w == b"eval/return"));
+    }
+}

@@ -1,0 +1,99 @@
+//! Rollout videos: animated GIF through the image crate, always; MP4 too when `ffmpeg` is on
+//! PATH. Frames are RGB, H x W x 3, top row first.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use image::codecs::gif::{GifEncoder, Repeat};
+use image::{Delay, Frame, RgbaImage};
+
+/// Frames of one video.
+pub struct Video {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Milliseconds per frame.
+    pub frame_ms: u32,
+    /// RGB frames.
+    pub frames: Vec<Vec<u8>>,
+}
+
+impl Video {
+    /// An empty video.
+    pub fn new(width: u32, height: u32, frame_ms: u32) -> Video {
+        Video { width, height, frame_ms: frame_ms.max(10), frames: Vec::new() }
+    }
+
+    /// Append an RGB frame.
+    pub fn push(&mut self, rgb: &[u8]) {
+        debug_assert_eq!(rgb.len(), (self.width * self.height * 3) as usize);
+        self.frames.push(rgb.to_vec());
+    }
+
+    /// Write `<stem>.gif` (and `<stem>.mp4` when ffmpeg exists). Returns the files written.
+    /// Writes to a temporary name first, so a failed write leaves no half file behind.
+    pub fn save(&self, stem: &Path) -> io::Result<Vec<PathBuf>> {
+        let mut written = vec![self.save_gif(&stem.with_extension("gif"))?];
+        if ffmpeg_available() {
+            if let Ok(p) = self.save_mp4(&stem.with_extension("mp4")) {
+                written.push(p);
+            }
+        }
+        Ok(written)
+    }
+
+    /// Write an animated GIF.
+    pub fn save_gif(&self, path: &Path) -> io::Result<PathBuf> {
+        let tmp = path.with_extension("gif.tmp");
+        {
+            let file = BufWriter::new(File::create(&tmp)?);
+            let mut enc = GifEncoder::new_with_speed(file, 10);
+            enc.set_repeat(Repeat::Infinite).map_err(io::Error::other)?;
+            for f in &self.frames {
+                let mut rgba = RgbaImage::new(self.width, self.height);
+                for (px, c) in rgba.pixels_mut().zip(f.chunks_exact(3)) {
+                    *px = image::Rgba([c[0], c[1], c[2], 255]);
+                }
+                let delay = Delay::from_numer_denom_ms(self.frame_ms, 1);
+                enc.encode_frame(Frame::from_parts(rgba, 0, 0, delay)).map_err(io::Error::other)?;
+            }
+        }
+        std::fs::rename(&tmp, path)?;
+        Ok(path.to_path_buf())
+    }
+
+    /// Write an MP4 (H.264) by piping raw frames to ffmpeg.
+    pub fn save_mp4(&self, path: &Path) -> io::Result<PathBuf> {
+        let tmp = path.with_extension("tmp.mp4");
+        let fps = format!("{:.3}", 1000.0 / self.frame_ms as f64);
+        let mut child = Command::new("ffmpeg")
+            .args(["-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s"])
+            .arg(format!("{}x{}", self.width, self.height))
+            .args(["-r", &fps, "-i", "-", "-pix_fmt", "yuv420p", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"])
+            .arg(&tmp)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()?;
+        {
+            let mut stdin = child.stdin.take().expect("piped");
+            for f in &self.frames {
+                stdin.write_all(f)?;
+            }
+        }
+        if !child.wait()?.success() {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(io::Error::other("ffmpeg failed"));
+        }
+        std::fs::rename(&tmp, path)?;
+        Ok(path.to_path_buf())
+    }
+}
+
+/// Whether `ffmpeg` runs.
+pub fn ffmpeg_available() -> bool {
+    Command::new("ffmpeg").arg("-version").stdout(Stdio::null()).stderr(Stdio::null()).status().is_ok_and(|s| s.success())
+}

@@ -1,0 +1,251 @@
+//! Every value of a training run in one struct, the presets, and the override layers
+//! (config file, `--set key=value`). The resolved config is written to each run directory.
+
+use serde::{Deserialize, Serialize};
+
+use crate::agent::AgentConfig;
+use crate::env::{EnvConfig, ObsMode};
+
+/// Names of the train presets (`--preset`).
+pub const TRAIN_PRESETS: &[&str] = &["default", "paper"];
+
+/// A training run's full configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The preset this config started from.
+    pub preset: String,
+    /// Seed of everything random: networks, exploration, replay sampling, episode starts.
+    pub seed: u64,
+    /// Environment (physics) steps to train for, the unit papers report, whatever the action repeat.
+    pub steps: u64,
+    /// Compute device: auto, cpu, cuda or cuda:N.
+    pub device: String,
+    /// libtorch intra-op threads (0: libtorch's default, one per core).
+    pub threads: usize,
+    /// Gradient updates per agent step once warm-up is over.
+    pub updates_per_step: usize,
+    /// Evaluate every this many env steps (and at the end).
+    pub eval_every: u64,
+    /// Episodes per evaluation (deterministic policy, fixed evaluation seeds).
+    pub eval_episodes: usize,
+    /// Record an evaluation video every this many env steps (0: only at the end).
+    pub video_every: u64,
+    /// Side of the video frames in pixels (independent of the agent's image size).
+    pub video_size: usize,
+    /// Save a checkpoint every this many env steps (and at the end and on Ctrl-C).
+    pub checkpoint_every: u64,
+    /// Save the replay buffer with each checkpoint, so `--resume` continues exactly.
+    pub save_replay: bool,
+    /// Plain log line every this many env steps (non-terminal or --quiet).
+    pub log_every: u64,
+    /// Run the actor (env stepping and rendering) on its own thread while the learner updates,
+    /// with the policy weights refreshed every `sync_every` agent steps. Off: the exact
+    /// sequential loop (bit-reproducible).
+    pub parallel: bool,
+    /// Agent steps between policy refreshes of the actor thread (parallel only).
+    pub sync_every: usize,
+    /// Environment settings.
+    pub env: EnvConfig,
+    /// Agent hyperparameters.
+    pub agent: AgentConfig,
+}
+
+impl TrainConfig {
+    /// A preset for a task and observation mode.
+    pub fn preset(name: &str, task: &str, obs: ObsMode) -> Result<TrainConfig, String> {
+        let pixels = obs == ObsMode::Pixels;
+        let agent = AgentConfig::preset(name, pixels).map_err(|e| e.to_string())?;
+        let base_env = EnvConfig { task: task.to_string(), obs, ..EnvConfig::default() };
+        let (env, steps) = match name {
+            // DrQ/PlaNet use action repeat 8 on cartpole; three stacked 64x64 frames.
+            "default" => (EnvConfig { action_repeat: 8, frame_stack: 3, ..base_env }, 100_000),
+            // The DDPG paper: action repeat 3 with a render at every repeat.
+            "paper" => (
+                EnvConfig {
+                    action_repeat: 3,
+                    frame_stack: 3,
+                    render_every_repeat: pixels,
+                    ..base_env
+                },
+                100_000,
+            ),
+            other => {
+                return Err(format!("unknown preset '{other}'; known presets: {}", TRAIN_PRESETS.join(", ")));
+            }
+        };
+        Ok(TrainConfig {
+            preset: name.to_string(),
+            seed: 1,
+            steps,
+            device: "auto".into(),
+            threads: 0,
+            updates_per_step: 1,
+            eval_every: 10_000,
+            eval_episodes: 10,
+            video_every: 50_000,
+            video_size: 256,
+            checkpoint_every: 20_000,
+            save_replay: true,
+            log_every: 5_000,
+            parallel: false,
+            sync_every: 1,
+            env,
+            agent,
+        })
+    }
+
+    /// The smoke-run settings: a real but tiny run (CI, about a minute on 2 cores).
+    pub fn apply_smoke(&mut self) {
+        self.steps = 2_000;
+        self.eval_every = 2_000;
+        self.eval_episodes = 1;
+        self.video_every = 0;
+        self.video_size = 64;
+        self.checkpoint_every = 2_000;
+        self.log_every = 500;
+        self.agent.batch_size = self.agent.batch_size.min(32);
+        self.agent.warmup_steps = 400;
+        self.agent.replay_capacity = 10_000;
+        self.agent.std_steps = 2_000;
+    }
+
+    /// Check values the sub-configs do not check themselves.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.steps == 0 {
+            return Err("steps must be at least 1".into());
+        }
+        if self.eval_episodes == 0 || self.eval_every == 0 {
+            return Err("eval_every and eval_episodes must be at least 1".into());
+        }
+        if self.video_size == 0 || self.video_size > crate::render::MAX_RENDER_SIZE {
+            return Err(format!("video_size must be in 1..={}", crate::render::MAX_RENDER_SIZE));
+        }
+        if self.checkpoint_every == 0 || self.log_every == 0 {
+            return Err("checkpoint_every and log_every must be at least 1".into());
+        }
+        if self.sync_every == 0 {
+            return Err("sync_every must be at least 1".into());
+        }
+        self.agent.validate().map_err(|e| e.to_string())
+    }
+
+    /// As a TOML table.
+    pub fn to_toml(&self) -> toml::Table {
+        toml::Table::try_from(self).expect("the config serialises")
+    }
+
+    /// From a TOML table; unknown keys and wrong types are errors naming the key.
+    pub fn from_toml(t: toml::Table) -> Result<TrainConfig, String> {
+        toml::Value::Table(t).try_into().map_err(|e: toml::de::Error| e.message().to_string())
+    }
+
+    /// Deep-merge a config file's table onto this config.
+    pub fn merge_file(&self, text: &str) -> Result<TrainConfig, String> {
+        let over: toml::Table = text.parse().map_err(|e: toml::de::Error| format!("not valid TOML: {}", e.message()))?;
+        let mut base = self.to_toml();
+        merge(&mut base, over, "")?;
+        Self::from_toml(base)
+    }
+
+    /// Apply `key=value` overrides (dotted keys: `agent.batch_size=64`, `env.action_repeat=4`).
+    /// The value's type follows the key's current value.
+    pub fn with_sets(&self, sets: &[String]) -> Result<TrainConfig, String> {
+        let mut base = self.to_toml();
+        for kv in sets {
+            let (key, raw) = kv.split_once('=').ok_or_else(|| format!("--set '{kv}' is not key=value"))?;
+            set_path(&mut base, key.trim(), raw.trim())?;
+        }
+        Self::from_toml(base)
+    }
+}
+
+fn merge(dst: &mut toml::Table, src: toml::Table, prefix: &str) -> Result<(), String> {
+    for (k, v) in src {
+        let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        match (dst.get_mut(&k), v) {
+            (Some(toml::Value::Table(d)), toml::Value::Table(s)) => merge(d, s, &path)?,
+            (Some(slot), v) => *slot = v,
+            (None, _) => {
+                return Err(format!("unknown key '{path}'; valid keys here: {}", keys(dst)));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn keys(t: &toml::Table) -> String {
+    t.keys().cloned().collect::<Vec<_>>().join(", ")
+}
+
+fn set_path(root: &mut toml::Table, key: &str, raw: &str) -> Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut table = root;
+    for (i, part) in parts.iter().enumerate() {
+        let here = parts[..i].join(".");
+        let valid = keys(table);
+        let Some(slot) = table.get_mut(*part) else {
+            let at = if here.is_empty() { String::new() } else { format!(" under '{here}'") };
+            return Err(format!("unknown key '{key}'{at}; valid keys: {valid}"));
+        };
+        if i + 1 == parts.len() {
+            *slot = parse_like(slot, raw).map_err(|e| format!("--set {key}={raw}: {e}"))?;
+            return Ok(());
+        }
+        match slot {
+            toml::Value::Table(t) => table = t,
+            _ => return Err(format!("'{}' is a value, not a table", parts[..=i].join("."))),
+        }
+    }
+    Err(format!("empty key in --set {key}={raw}"))
+}
+
+fn parse_like(current: &toml::Value, raw: &str) -> Result<toml::Value, String> {
+    use toml::Value as V;
+    Ok(match current {
+        V::Integer(_) => V::Integer(raw.replace('_', "").parse().map_err(|_| format!("expected an integer, got '{raw}'"))?),
+        V::Float(_) => V::Float(raw.parse().map_err(|_| format!("expected a number, got '{raw}'"))?),
+        V::Boolean(_) => V::Boolean(raw.parse().map_err(|_| format!("expected true or false, got '{raw}'"))?),
+        V::String(_) => V::String(raw.trim_matches('"').to_string()),
+        V::Array(_) => {
+            let t: toml::Table = format!("v = {raw}").parse().map_err(|_| format!("expected an array like [1, 2], got '{raw}'"))?;
+            t["v"].clone()
+        }
+        V::Table(_) => return Err("is a table: set one of its keys".into()),
+        V::Datetime(_) => return Err("datetimes cannot be set".into()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_resolve_and_sets_apply() {
+        let c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::Pixels).unwrap();
+        assert_eq!(c.env.action_repeat, 8);
+        let c2 = c.with_sets(&["agent.batch_size=64".into(), "steps=5000".into(), "env.gl=osmesa".into()]).unwrap();
+        assert_eq!(c2.agent.batch_size, 64);
+        assert_eq!(c2.steps, 5000);
+        assert_eq!(c2.env.gl, crate::render::GlChoice::Osmesa);
+        let e = c.with_sets(&["agent.batchsize=64".into()]).unwrap_err();
+        assert!(e.contains("unknown key") && e.contains("batch_size"), "{e}");
+        let e = c.with_sets(&["steps=lots".into()]).unwrap_err();
+        assert!(e.contains("expected an integer"), "{e}");
+        let e = c.with_sets(&["env.gl=vulkan".into()]).unwrap_err();
+        assert!(e.contains("vulkan") || e.contains("variant"), "{e}");
+        let p = TrainConfig::preset("paper", "cartpole_swingup", ObsMode::Pixels).unwrap();
+        assert!(p.env.render_every_repeat && p.env.action_repeat == 3 && p.agent.batch_size == 16);
+        assert!(TrainConfig::preset("fast", "cartpole_swingup", ObsMode::Pixels).unwrap_err().contains("default, paper"));
+    }
+
+    #[test]
+    fn file_merge_round_trips() {
+        let c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::State).unwrap();
+        let text = toml::to_string(&c).unwrap();
+        assert_eq!(c.merge_file(&text).unwrap(), c);
+        let m = c.merge_file("steps = 7\n[agent]\ntau = 0.5\n").unwrap();
+        assert_eq!((m.steps, m.agent.tau), (7, 0.5));
+        assert!(c.merge_file("[agent]\ntaux = 0.5\n").unwrap_err().contains("agent.taux"));
+    }
+}

@@ -1,0 +1,688 @@
+//! The training loop: collect with exploration, store in replay, update, evaluate, record
+//! videos, checkpoint, resume. `Trainer` wires env, replay and agent; it is the only part that
+//! knows about files.
+
+pub mod config;
+pub mod rundir;
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+
+use crate::agent::{Agent, ObsShape, UpdateStats, parse_device};
+use crate::env::{Env, EnvConfig, ObsMode, Observation, ObservationSpec};
+use crate::render::{RenderQuality, Renderer};
+use crate::replay::{Batch, Frame, ObsKind, ReplayBuffer, ReplayConfig, ReplayRng};
+use crate::report::plot::{Curve, learning_curves};
+use crate::report::video::Video;
+use crate::report::{EvalRow, MetricsWriter, TrainRow, metrics};
+pub use config::TrainConfig;
+pub use rundir::{LoopState, Meta, RunDir, Timers};
+
+/// Errors of a training run. [`TrainError::Input`] is the user's to fix (exit code 2).
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// Bad input: flags, config, run directory, checkpoint.
+    #[error("{0}")]
+    Input(String),
+    /// A file could not be written or read.
+    #[error("{path}: {source} (files written before this are intact)")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Training diverged.
+    #[error("stopped: {what} became {value} at env step {step}; the last good checkpoint is {checkpoint}")]
+    Diverged {
+        /// Which number.
+        what: &'static str,
+        /// Its value.
+        value: f32,
+        /// When.
+        step: u64,
+        /// The checkpoint left intact.
+        checkpoint: String,
+    },
+    /// Environment error.
+    #[error(transparent)]
+    Env(#[from] crate::env::EnvError),
+    /// Agent error.
+    #[error(transparent)]
+    Agent(#[from] crate::agent::AgentError),
+    /// Replay error.
+    #[error(transparent)]
+    Replay(#[from] crate::replay::ReplayError),
+}
+
+impl TrainError {
+    pub(crate) fn io(path: &Path, source: std::io::Error) -> TrainError {
+        TrainError::Io { path: path.to_path_buf(), source }
+    }
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// All steps done.
+    Finished,
+    /// Stopped by a signal after saving a checkpoint.
+    Interrupted,
+}
+
+/// Options of `train` that are not hyperparameters.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Run directory (default: a new one under runs/).
+    pub out: Option<PathBuf>,
+    /// Overwrite an existing run directory.
+    pub force: bool,
+    /// Plain log lines instead of a progress bar.
+    pub quiet: bool,
+    /// The command line, recorded in config.toml.
+    pub command: String,
+}
+
+/// Summary written to summary.json at the end of a run.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct Summary {
+    /// Env steps done.
+    pub steps: u64,
+    /// Updates done.
+    pub updates: u64,
+    /// Wall-clock seconds, all sessions of the run.
+    pub wall_seconds: f64,
+    /// Env steps per second.
+    pub env_steps_per_second: f64,
+    /// Updates per second.
+    pub updates_per_second: f64,
+    /// Peak resident memory, bytes (of the last session).
+    pub peak_rss_bytes: u64,
+    /// Last evaluation mean return.
+    pub final_eval: Option<f64>,
+    /// Best evaluation mean return.
+    pub best_eval: Option<f64>,
+    /// Seconds per phase.
+    pub timers: Timers,
+    /// Device used.
+    pub device: String,
+    /// GL back end used for observations (pixels).
+    pub gl: Option<String>,
+}
+
+/// Seed of training episode `i` of a run seeded `seed` (splitmix64 of both).
+pub fn episode_seed(seed: u64, i: u64) -> u64 {
+    let mut z = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ i.wrapping_add(0x632B_E59B_D9B4_E019);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Seeds of the evaluation episodes: fixed, and disjoint from training's stream.
+pub fn eval_seed(k: usize) -> u64 {
+    1_000_000_000 + k as u64
+}
+
+fn obs_shape(spec: ObservationSpec) -> ObsShape {
+    match spec {
+        ObservationSpec::Pixels { channels, height, width } => ObsShape::Pixels { channels, height, width },
+        ObservationSpec::State { dim } => ObsShape::State { dim },
+    }
+}
+
+/// The replay configuration for an env and agent config.
+pub fn replay_config(env: &EnvConfig, spec: ObservationSpec, action_dim: usize, agent: &crate::agent::AgentConfig) -> ReplayConfig {
+    let (obs, frame_stack) = match spec {
+        // With a render at every repeat the whole stack is new each step: store it as one frame.
+        ObservationSpec::Pixels { height, width, .. } if env.render_every_repeat => {
+            (ObsKind::Pixels { channels: 3 * env.frame_stack, height, width }, 1)
+        }
+        ObservationSpec::Pixels { height, width, .. } => (ObsKind::Pixels { channels: 3, height, width }, env.frame_stack),
+        ObservationSpec::State { dim } => (ObsKind::State { dim }, 1),
+    };
+    ReplayConfig {
+        capacity: agent.replay_capacity,
+        obs,
+        frame_stack,
+        action_dim,
+        n_step: agent.n_step,
+        gamma: agent.gamma as f32,
+    }
+}
+
+fn frame_of<'a>(env: &'a Env, obs: &'a Observation) -> Frame<'a> {
+    match obs {
+        Observation::Pixels(_) => Frame::Pixels(env.latest_frame()),
+        Observation::State(s) => Frame::State(s),
+    }
+}
+
+/// A training run in progress.
+pub struct Trainer {
+    cfg: TrainConfig,
+    dir: RunDir,
+    env: Env,
+    eval_env: Option<Env>,
+    agent: Agent,
+    replay: ReplayBuffer,
+    batch: Batch,
+    rng: ReplayRng,
+    st: LoopState,
+    obs: Observation,
+    metrics: MetricsWriter,
+    quiet: bool,
+    stop: Arc<AtomicBool>,
+    // per-episode accumulators
+    ep_losses: (f64, f64, f64, u64),
+    ep_start: (Instant, u64),
+    session_start: Instant,
+}
+
+impl Trainer {
+    /// Start a new run.
+    pub fn new(cfg: TrainConfig, opts: &RunOptions) -> Result<Trainer, TrainError> {
+        cfg.validate().map_err(TrainError::Input)?;
+        let path = opts.out.clone().unwrap_or_else(|| RunDir::default_path(&cfg));
+        let dir = RunDir::create(&path, opts.force)?;
+        dir.write_config(&cfg, &Meta::now(&opts.command))?;
+        let mut t = Self::build(cfg, dir, opts.quiet, LoopState::default())?;
+        t.start_episode()?;
+        Ok(t)
+    }
+
+    /// Continue a stopped run from its latest checkpoint. `steps`, if given, replaces the
+    /// configured total (to extend a run).
+    pub fn resume(path: &Path, steps: Option<u64>, task: Option<&str>, quiet: bool) -> Result<Trainer, TrainError> {
+        if !path.is_dir() {
+            return Err(TrainError::Input(format!("resume directory {} does not exist", path.display())));
+        }
+        let dir = RunDir::open(path)?;
+        let mut cfg = dir.read_config()?;
+        if let Some(task) = task
+            && task != cfg.env.task
+        {
+            return Err(TrainError::Input(format!(
+                "{} is a run of task '{}', not '{task}'",
+                path.display(),
+                cfg.env.task
+            )));
+        }
+        if let Some(s) = steps {
+            cfg.steps = s;
+        }
+        let ck = dir.latest().ok_or_else(|| {
+            TrainError::Input(format!("{} has no checkpoint to resume from (checkpoints/latest is missing)", path.display()))
+        })?;
+        let st: LoopState = serde_json::from_slice(
+            &std::fs::read(ck.join("trainer.json")).map_err(|e| TrainError::io(&ck.join("trainer.json"), e))?,
+        )
+        .map_err(|e| TrainError::Input(format!("corrupt checkpoint {}: trainer.json: {e}", ck.display())))?;
+        metrics::truncate_after(&dir.path, st.step).map_err(|e| TrainError::io(&dir.path, e))?;
+        let mut t = Self::build(cfg, dir, quiet, st)?;
+        t.agent
+            .load(&ck.join("agent.ckpt"))
+            .map_err(|e| TrainError::Input(format!("corrupt checkpoint {}: {e}", ck.display())))?;
+        let replay_file = ck.join("replay.bin");
+        if replay_file.is_file() {
+            let (replay, rng) = ReplayBuffer::load_with_rng(&replay_file)
+                .map_err(|e| TrainError::Input(format!("corrupt checkpoint {}: {e}", ck.display())))?;
+            if replay.config() != t.replay.config() {
+                return Err(TrainError::Input(format!("{}: the replay buffer does not match the run's config", ck.display())));
+            }
+            t.replay = replay;
+            if let Some(rng) = rng {
+                t.rng = rng;
+            }
+        } else {
+            eprintln!("note: the checkpoint has no replay buffer (save_replay = false); resuming with an empty one");
+        }
+        match t.st.env.clone() {
+            Some(snap) if !snap.needs_reset && t.replay.len() > 0 => {
+                t.env.restore(&snap)?;
+                t.obs = t.current_obs()?;
+            }
+            _ => t.start_episode()?,
+        }
+        Ok(t)
+    }
+
+    fn build(cfg: TrainConfig, dir: RunDir, quiet: bool, st: LoopState) -> Result<Trainer, TrainError> {
+        if cfg.threads > 0 {
+            tch::set_num_threads(cfg.threads as i32);
+        }
+        let device = parse_device(&cfg.device).map_err(|e| TrainError::Input(e.to_string()))?;
+        let env = Env::new(cfg.env.clone())?;
+        let spec = env.observation_spec();
+        let action_dim = env.action_spec().dim;
+        let agent = Agent::new(&cfg.agent, obs_shape(spec), action_dim, device, cfg.seed)?;
+        let rcfg = replay_config(&cfg.env, spec, action_dim, &cfg.agent);
+        let need = ReplayBuffer::bytes_needed(&rcfg);
+        if !quiet {
+            eprintln!(
+                "replay: capacity {} transitions, {:.2} GB allocated up front",
+                rcfg.capacity,
+                need as f64 / 1e9
+            );
+        }
+        let replay = ReplayBuffer::new(rcfg.clone()).map_err(|e| TrainError::Input(e.to_string()))?;
+        let batch = Batch::new(&rcfg, cfg.agent.batch_size);
+        let rng = if st.replay_rng.is_empty() {
+            ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F_5A3B1E)
+        } else {
+            hex_rng(&st.replay_rng).ok_or_else(|| TrainError::Input("corrupt checkpoint: replay_rng".into()))?
+        };
+        let metrics = MetricsWriter::open(&dir.path).map_err(|e| TrainError::io(&dir.path.join("metrics.csv"), e))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let obs = Observation::State(Vec::new());
+        Ok(Trainer {
+            cfg,
+            dir,
+            env,
+            eval_env: None,
+            agent,
+            replay,
+            batch,
+            rng,
+            st,
+            obs,
+            metrics,
+            quiet,
+            stop,
+            ep_losses: (0.0, 0.0, 0.0, 0),
+            ep_start: (Instant::now(), 0),
+            session_start: Instant::now(),
+        })
+    }
+
+    /// The flag that stops the loop after the current step (set it from a signal handler).
+    pub fn stop_flag(&self) -> Arc<AtomicBool> {
+        self.stop.clone()
+    }
+
+    /// The run directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir.path
+    }
+
+    /// The loop state (step counters, evaluations).
+    pub fn state(&self) -> &LoopState {
+        &self.st
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    fn current_obs(&mut self) -> Result<Observation, TrainError> {
+        let snap = self.env.snapshot();
+        Ok(match self.cfg.env.obs {
+            ObsMode::Pixels => Observation::Pixels(snap.stack),
+            ObsMode::State => {
+                let mut v = Vec::new();
+                self.env.task().state_observation(self.env.physics(), &mut v);
+                Observation::State(v)
+            }
+        })
+    }
+
+    fn start_episode(&mut self) -> Result<(), TrainError> {
+        let ts = self.env.reset(Some(episode_seed(self.cfg.seed, self.st.episode)))?;
+        self.agent.reset_noise();
+        self.obs = ts.observation;
+        let t = Instant::now();
+        self.replay.start_episode(frame_of(&self.env, &self.obs))?;
+        self.st.timers.replay += t.elapsed().as_secs_f64();
+        self.st.episode_return = 0.0;
+        self.ep_losses = (0.0, 0.0, 0.0, 0);
+        self.ep_start = (Instant::now(), self.st.step);
+        Ok(())
+    }
+
+    fn wall(&self) -> f64 {
+        self.st.wall + self.session_start.elapsed().as_secs_f64()
+    }
+
+    /// Run to the configured number of steps, or until the stop flag is set.
+    pub fn run(&mut self) -> Result<Outcome, TrainError> {
+        let bar = (!self.quiet && std::io::stderr().is_terminal()).then(|| {
+            let b = ProgressBar::new(self.cfg.steps);
+            b.set_style(
+                ProgressStyle::with_template("{bar:30} {pos}/{len} env steps  {per_sec}  eta {eta}  {msg}")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            b.set_position(self.st.step);
+            b
+        });
+        let repeat = self.cfg.env.action_repeat as u64;
+        let warmup = self.cfg.agent.warmup_steps;
+        let batch = self.cfg.agent.batch_size;
+        let mut last_log = (Instant::now(), self.st.step);
+        while self.st.step < self.cfg.steps {
+            if self.stop.load(Ordering::SeqCst) {
+                let ck = self.save_latest()?;
+                if let Some(b) = &bar {
+                    b.abandon();
+                }
+                eprintln!(
+                    "interrupted at env step {}; checkpoint saved to {}. Resume with: ddpg-pixels train {} --resume {}",
+                    self.st.step,
+                    ck.display(),
+                    self.cfg.env.task,
+                    self.dir.path.display()
+                );
+                return Ok(Outcome::Interrupted);
+            }
+            let step = self.st.step;
+            // act
+            let t = Instant::now();
+            let action = if step < warmup {
+                self.agent.random_action()
+            } else {
+                self.agent.act(self.obs.pixels(), self.obs.state(), true, step)?
+            };
+            self.st.timers.act += t.elapsed().as_secs_f64();
+            // learn
+            if step >= warmup && self.replay.len() >= batch {
+                for _ in 0..self.cfg.updates_per_step {
+                    let t = Instant::now();
+                    self.replay.sample(&mut self.rng, &mut self.batch)?;
+                    self.st.timers.replay += t.elapsed().as_secs_f64();
+                    let t = Instant::now();
+                    let s = self.agent.update(&self.batch, step)?;
+                    self.st.timers.update += t.elapsed().as_secs_f64();
+                    self.st.updates += 1;
+                    self.check_finite(&s)?;
+                    self.ep_losses.0 += s.critic_loss as f64;
+                    self.ep_losses.1 += s.actor_loss as f64;
+                    self.ep_losses.2 += s.q_mean as f64;
+                    self.ep_losses.3 += 1;
+                }
+            }
+            // step the env
+            let t = Instant::now();
+            let ts = self.env.step(&action)?;
+            self.st.timers.env += t.elapsed().as_secs_f64();
+            self.st.step += repeat;
+            self.st.agent_steps += 1;
+            self.st.episode_return += ts.reward;
+            self.obs = ts.observation;
+            let t = Instant::now();
+            self.replay.push(&action, ts.reward as f32, ts.discount as f32, frame_of(&self.env, &self.obs), ts.last)?;
+            self.st.timers.replay += t.elapsed().as_secs_f64();
+            if ts.last {
+                self.end_episode()?;
+                self.start_episode()?;
+            }
+            let (prev, now) = (step, self.st.step);
+            let crossed = |every: u64| every > 0 && prev / every != now / every;
+            let done = now >= self.cfg.steps;
+            if crossed(self.cfg.eval_every) || done {
+                let video = crossed(self.cfg.video_every) || done;
+                self.evaluate(video)?;
+            }
+            if crossed(self.cfg.checkpoint_every) || done {
+                self.save_latest()?;
+            }
+            if let Some(b) = &bar {
+                b.set_position(now);
+                b.set_message(format!(
+                    "eval {} best {}",
+                    fmt_opt(self.st.last_eval),
+                    fmt_opt(self.st.best_eval)
+                ));
+            } else if crossed(self.cfg.log_every) && !self.quiet_all() {
+                let dt = last_log.0.elapsed().as_secs_f64().max(1e-9);
+                eprintln!(
+                    "step {now}/{} | {:.0} env steps/s | episodes {} | last eval {} | best {}",
+                    self.cfg.steps,
+                    (now - last_log.1) as f64 / dt,
+                    self.st.episode,
+                    fmt_opt(self.st.last_eval),
+                    fmt_opt(self.st.best_eval)
+                );
+                last_log = (Instant::now(), now);
+            }
+        }
+        if let Some(b) = &bar {
+            b.finish();
+        }
+        self.write_summary()?;
+        Ok(Outcome::Finished)
+    }
+
+    fn quiet_all(&self) -> bool {
+        false
+    }
+
+    fn check_finite(&self, s: &UpdateStats) -> Result<(), TrainError> {
+        for (what, v) in [("the critic loss", s.critic_loss), ("the actor loss", s.actor_loss), ("the mean Q value", s.q_mean)] {
+            if !v.is_finite() {
+                let checkpoint = self
+                    .dir
+                    .latest()
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_else(|| "none yet (no checkpoint was saved before)".into());
+                return Err(TrainError::Diverged { what, value: v, step: self.st.step, checkpoint });
+            }
+        }
+        Ok(())
+    }
+
+    fn end_episode(&mut self) -> Result<(), TrainError> {
+        let (c, a, q, n) = self.ep_losses;
+        let nf = if n == 0 { f64::NAN } else { n as f64 };
+        let dt = self.ep_start.0.elapsed().as_secs_f64().max(1e-9);
+        let row = TrainRow {
+            step: self.st.step,
+            episode: self.st.episode,
+            episode_return: self.st.episode_return,
+            critic_loss: c / nf,
+            actor_loss: a / nf,
+            q_mean: q / nf,
+            fps: (self.st.step - self.ep_start.1) as f64 / dt,
+            wall: self.wall(),
+        };
+        let t = Instant::now();
+        self.metrics.train(&row).map_err(|e| TrainError::io(&self.dir.path.join("metrics.csv"), e))?;
+        self.st.timers.io += t.elapsed().as_secs_f64();
+        self.st.episode += 1;
+        Ok(())
+    }
+
+    /// Evaluate the deterministic policy over `eval_episodes` fixed-seed episodes; optionally
+    /// record the first one as a video. Updates metrics, plot and the best checkpoint.
+    pub fn evaluate(&mut self, video: bool) -> Result<EvalRow, TrainError> {
+        let t = Instant::now();
+        if self.eval_env.is_none() {
+            self.eval_env = Some(Env::new(self.cfg.env.clone())?);
+        }
+        let stem = self.dir.path.join("videos").join(format!("eval_{:08}", self.st.step));
+        let returns = run_episodes(
+            self.eval_env.as_mut().expect("made above"),
+            &mut self.agent,
+            self.cfg.eval_episodes,
+            if video { Some(self.cfg.video_size) } else { None },
+            Some(&stem),
+            self.st.step,
+        )?;
+        self.st.timers.eval += t.elapsed().as_secs_f64();
+        let row = stats_row(self.st.step, &returns, self.wall());
+        let t = Instant::now();
+        self.metrics.eval(&row).map_err(|e| TrainError::io(&self.dir.path.join("metrics.csv"), e))?;
+        self.st.last_eval = Some(row.mean);
+        if self.st.best_eval.is_none_or(|b| row.mean > b) {
+            self.st.best_eval = Some(row.mean);
+            self.save_best()?;
+        }
+        self.plot()?;
+        self.st.timers.io += t.elapsed().as_secs_f64();
+        if self.quiet || !std::io::stderr().is_terminal() {
+            eprintln!(
+                "eval at step {}: return {:.1} +- {:.1} over {} episodes",
+                row.step, row.mean, row.std, row.episodes
+            );
+        }
+        Ok(row)
+    }
+
+    fn plot(&self) -> Result<(), TrainError> {
+        let rows = metrics::read_eval_rows(&self.dir.path).map_err(|e| TrainError::io(&self.dir.path.join("metrics.jsonl"), e))?;
+        let curve = Curve {
+            label: format!("{} {:?} seed {}", self.cfg.preset, self.cfg.env.obs, self.cfg.seed).to_lowercase(),
+            points: rows.iter().map(|r| (r.step as f64, r.mean, r.std)).collect(),
+        };
+        let path = self.dir.path.join("plots").join("learning_curve.png");
+        learning_curves(&path, &format!("{} (eval return)", self.cfg.env.task), &[curve])
+            .map_err(|e| TrainError::io(&path, std::io::Error::other(e)))
+    }
+
+    fn save_best(&self) -> Result<(), TrainError> {
+        let st = &self.st;
+        self.dir.save_checkpoint("best", |d| {
+            self.agent.save(&d.join("agent.ckpt"))?;
+            self.agent.save_policy_safetensors(&d.join("policy.safetensors"))?;
+            let json = serde_json::to_vec_pretty(&serde_json::json!({"step": st.step, "eval_mean": st.best_eval}))
+                .expect("json");
+            rundir::write_atomic(&d.join("info.json"), &json)
+        })?;
+        Ok(())
+    }
+
+    /// Save the latest checkpoint (networks, optimisers, noise, RNGs, replay, loop state).
+    pub fn save_latest(&mut self) -> Result<PathBuf, TrainError> {
+        let t = Instant::now();
+        let mut st = self.st.clone();
+        st.wall = self.wall();
+        st.replay_rng = rng_hex(&self.rng);
+        st.env = Some(self.env.snapshot());
+        let save_replay = self.cfg.save_replay;
+        let (agent, replay, rng) = (&self.agent, &self.replay, &self.rng);
+        let path = self.dir.save_checkpoint("latest", |d| {
+            agent.save(&d.join("agent.ckpt"))?;
+            agent.save_policy_safetensors(&d.join("policy.safetensors"))?;
+            if save_replay {
+                replay.save_with_rng(&d.join("replay.bin"), Some(rng))?;
+            }
+            rundir::write_atomic(&d.join("trainer.json"), &serde_json::to_vec(&st).expect("json"))
+        })?;
+        self.st.timers.io += t.elapsed().as_secs_f64();
+        Ok(path)
+    }
+
+    fn write_summary(&self) -> Result<(), TrainError> {
+        let wall = self.wall();
+        let s = Summary {
+            steps: self.st.step,
+            updates: self.st.updates,
+            wall_seconds: wall,
+            env_steps_per_second: self.st.step as f64 / wall.max(1e-9),
+            updates_per_second: self.st.updates as f64 / wall.max(1e-9),
+            peak_rss_bytes: rundir::peak_rss_bytes().unwrap_or(0),
+            final_eval: self.st.last_eval,
+            best_eval: self.st.best_eval,
+            timers: self.st.timers.clone(),
+            device: format!("{:?}", self.agent.device()),
+            gl: self.env.backend().map(|b| b.name().to_string()),
+        };
+        rundir::write_atomic(&self.dir.path.join("summary.json"), &serde_json::to_vec_pretty(&s).expect("json"))
+    }
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into())
+}
+
+fn rng_hex(rng: &ReplayRng) -> String {
+    rng.to_bytes().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn hex_rng(s: &str) -> Option<ReplayRng> {
+    if s.len() != 64 {
+        return None;
+    }
+    let mut b = [0u8; 32];
+    for (i, byte) in b.iter_mut().enumerate() {
+        *byte = u8::from_str_radix(&s[2 * i..2 * i + 2], 16).ok()?;
+    }
+    ReplayRng::from_bytes(&b)
+}
+
+/// Mean, spread and range of returns as an eval row.
+pub fn stats_row(step: u64, returns: &[f64], wall: f64) -> EvalRow {
+    let n = returns.len().max(1) as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    EvalRow {
+        step,
+        mean,
+        std,
+        min: returns.iter().cloned().fold(f64::INFINITY, f64::min),
+        max: returns.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+        episodes: returns.len(),
+        wall,
+    }
+}
+
+/// Run deterministic-policy episodes with fixed evaluation seeds; with `video_size`, record the
+/// first episode to `<stem>.gif` (and .mp4 with ffmpeg). Returns the episode returns.
+pub fn run_episodes(
+    env: &mut Env,
+    agent: &mut Agent,
+    episodes: usize,
+    video_size: Option<usize>,
+    stem: Option<&Path>,
+    step: u64,
+) -> Result<Vec<f64>, TrainError> {
+    let mut returns = Vec::with_capacity(episodes);
+    for k in 0..episodes {
+        let mut viewer = match (k, video_size) {
+            (0, Some(size)) => open_viewer(env, size),
+            _ => None,
+        };
+        let mut video = viewer.as_ref().map(|_| {
+            let size = video_size.unwrap_or(64) as u32;
+            Video::new(size, size, 10 * env.config().action_repeat as u32)
+        });
+        let mut ts = env.reset(Some(eval_seed(k)))?;
+        let mut ret = 0.0;
+        record(env, viewer.as_mut(), video.as_mut())?;
+        while !ts.last {
+            let a = agent.act(ts.observation.pixels(), ts.observation.state(), false, step)?;
+            ts = env.step(&a)?;
+            ret += ts.reward;
+            record(env, viewer.as_mut(), video.as_mut())?;
+        }
+        returns.push(ret);
+        if let (Some(v), Some(stem)) = (video, stem) {
+            v.save(stem).map_err(|e| TrainError::io(&stem.with_extension("gif"), e))?;
+        }
+    }
+    Ok(returns)
+}
+
+fn open_viewer(env: &mut Env, size: usize) -> Option<Renderer> {
+    let camera = env.task().camera();
+    let gl = env.config().gl;
+    match Renderer::open(env.physics_mut(), camera, size, size, gl, RenderQuality::Auto) {
+        Ok(r) => Some(r),
+        Err(e) => {
+            eprintln!("warning: no video ({e})");
+            None
+        }
+    }
+}
+
+fn record(env: &mut Env, viewer: Option<&mut Renderer>, video: Option<&mut Video>) -> Result<(), TrainError> {
+    if let (Some(r), Some(v)) = (viewer, video) {
+        let img = r.render(env.physics_mut()).map_err(crate::env::EnvError::from)?;
+        v.push(img);
+    }
+    Ok(())
+}

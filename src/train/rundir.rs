@@ -1,0 +1,218 @@
+//! The run directory: created once and never overwritten without --force; config.toml with
+//! every resolved value and the program's version and commit; checkpoints written to a
+//! temporary directory and swapped in, so a crash mid-write leaves the previous one whole.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::TrainError;
+use super::config::TrainConfig;
+use crate::env::EnvSnapshot;
+
+/// Metadata written beside the config.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Meta {
+    /// Program version.
+    pub version: String,
+    /// Git commit the program was built from ("unknown" outside a checkout).
+    pub commit: String,
+    /// When the run was created (seconds since the Unix epoch).
+    pub created_unix: u64,
+    /// The command line that created it.
+    pub command: String,
+}
+
+impl Meta {
+    /// Metadata of this program now.
+    pub fn now(command: &str) -> Meta {
+        Meta {
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            commit: option_env!("DDPG_PIXELS_GIT_COMMIT").unwrap_or("unknown").to_string(),
+            created_unix: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0),
+            command: command.to_string(),
+        }
+    }
+}
+
+/// Everything of the train loop that a resume needs besides networks and replay.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct LoopState {
+    /// Env (physics) steps done.
+    pub step: u64,
+    /// Agent steps done.
+    pub agent_steps: u64,
+    /// Episodes started.
+    pub episode: u64,
+    /// Return of the current episode so far.
+    pub episode_return: f64,
+    /// Gradient updates done.
+    pub updates: u64,
+    /// Best mean evaluation return.
+    pub best_eval: Option<f64>,
+    /// Last mean evaluation return.
+    pub last_eval: Option<f64>,
+    /// Wall-clock seconds of the run before this process (resumes add up).
+    pub wall: f64,
+    /// Replay sampler RNG (PCG state), hex.
+    pub replay_rng: String,
+    /// The env mid-episode.
+    pub env: Option<EnvSnapshot>,
+    /// Seconds spent per phase (env, act, sample, update, eval, io).
+    pub timers: Timers,
+}
+
+/// Wall-clock seconds spent in each phase of the loop.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Timers {
+    /// Env stepping and rendering.
+    pub env: f64,
+    /// Acting (policy forward).
+    pub act: f64,
+    /// Replay push and sample.
+    pub replay: f64,
+    /// Gradient updates.
+    pub update: f64,
+    /// Evaluation and videos.
+    pub eval: f64,
+    /// Checkpoints, metrics, plots.
+    pub io: f64,
+}
+
+/// A run directory.
+pub struct RunDir {
+    /// Its path.
+    pub path: PathBuf,
+}
+
+impl RunDir {
+    /// Create a new run directory. An existing non-empty directory is an error unless `force`
+    /// (then only the files this program writes are replaced).
+    pub fn create(path: &Path, force: bool) -> Result<RunDir, TrainError> {
+        if path.exists() {
+            let empty = std::fs::read_dir(path).map(|mut d| d.next().is_none()).unwrap_or(false);
+            if !empty && !force {
+                return Err(TrainError::Input(format!(
+                    "run directory {} already exists; pick another --out, resume it with --resume {}, or pass --force to overwrite",
+                    path.display(),
+                    path.display()
+                )));
+            }
+            if !empty {
+                for sub in ["checkpoints", "videos", "plots", "tb"] {
+                    let _ = std::fs::remove_dir_all(path.join(sub));
+                }
+                for f in ["metrics.csv", "metrics.jsonl", "summary.json", "config.toml"] {
+                    let _ = std::fs::remove_file(path.join(f));
+                }
+            }
+        }
+        let dir = RunDir { path: path.to_path_buf() };
+        for sub in ["checkpoints", "videos", "plots"] {
+            std::fs::create_dir_all(path.join(sub)).map_err(|e| TrainError::io(&path.join(sub), e))?;
+        }
+        Ok(dir)
+    }
+
+    /// Open an existing run directory for resume.
+    pub fn open(path: &Path) -> Result<RunDir, TrainError> {
+        if !path.join("config.toml").is_file() {
+            return Err(TrainError::Input(format!(
+                "{} is not a run directory (no config.toml); --resume takes a directory made by `ddpg-pixels train`",
+                path.display()
+            )));
+        }
+        Ok(RunDir { path: path.to_path_buf() })
+    }
+
+    /// A fresh default name under `runs/`: task_obs_preset_seedN, with -2, -3... if taken.
+    pub fn default_path(cfg: &TrainConfig) -> PathBuf {
+        let obs = match cfg.env.obs {
+            crate::env::ObsMode::Pixels => "pixels",
+            crate::env::ObsMode::State => "state",
+        };
+        let base = format!("{}_{obs}_{}_seed{}", cfg.env.task, cfg.preset, cfg.seed);
+        let mut p = PathBuf::from("runs").join(&base);
+        let mut k = 2;
+        while p.exists() {
+            p = PathBuf::from("runs").join(format!("{base}-{k}"));
+            k += 1;
+        }
+        p
+    }
+
+    /// Write config.toml: `[meta]` and then every config value.
+    pub fn write_config(&self, cfg: &TrainConfig, meta: &Meta) -> Result<(), TrainError> {
+        let mut t = cfg.to_toml();
+        t.insert("meta".into(), toml::Value::try_from(meta).expect("meta serialises"));
+        let text = format!(
+            "# ddpg-pixels run configuration: every resolved value. `ddpg-pixels train --config` takes this file\n# (the [meta] table is ignored there).\n{}",
+            toml::to_string_pretty(&t).expect("config serialises")
+        );
+        write_atomic(&self.path.join("config.toml"), text.as_bytes())
+    }
+
+    /// Read config.toml back (without its meta).
+    pub fn read_config(&self) -> Result<TrainConfig, TrainError> {
+        read_config_file(&self.path.join("config.toml"))
+    }
+
+    /// Directory of the latest checkpoint (falls back to the previous one if a swap was cut).
+    pub fn latest(&self) -> Option<PathBuf> {
+        let c = self.path.join("checkpoints");
+        [c.join("latest"), c.join(".latest.old")].into_iter().find(|p| p.join("trainer.json").is_file())
+    }
+
+    /// Write a checkpoint directory through `write` into a temporary directory, then swap it in
+    /// as `checkpoints/<name>`.
+    pub fn save_checkpoint(
+        &self,
+        name: &str,
+        write: impl FnOnce(&Path) -> Result<(), TrainError>,
+    ) -> Result<PathBuf, TrainError> {
+        let c = self.path.join("checkpoints");
+        let tmp = c.join(format!(".{name}.tmp"));
+        let old = c.join(format!(".{name}.old"));
+        let dst = c.join(name);
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
+        if let Err(e) = write(&tmp) {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+        let _ = std::fs::remove_dir_all(&old);
+        if dst.exists() {
+            std::fs::rename(&dst, &old).map_err(|e| TrainError::io(&dst, e))?;
+        }
+        std::fs::rename(&tmp, &dst).map_err(|e| TrainError::io(&dst, e))?;
+        let _ = std::fs::remove_dir_all(&old);
+        Ok(dst)
+    }
+}
+
+/// Read a config.toml (a run's, or a user's file with the same keys) ignoring `[meta]`.
+pub fn read_config_file(path: &Path) -> Result<TrainConfig, TrainError> {
+    let text = std::fs::read_to_string(path).map_err(|e| TrainError::Input(format!("cannot read {}: {e}", path.display())))?;
+    let mut t: toml::Table =
+        text.parse().map_err(|e: toml::de::Error| TrainError::Input(format!("{} is not valid TOML: {}", path.display(), e.message())))?;
+    t.remove("meta");
+    TrainConfig::from_toml(t).map_err(|e| TrainError::Input(format!("{}: {e}", path.display())))
+}
+
+/// Write a file through a temporary file in the same directory, then rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    let tmp = path.with_extension("tmp~");
+    std::fs::write(&tmp, bytes).map_err(|e| TrainError::io(path, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
+}
+
+/// Peak resident memory of this process (VmHWM), bytes.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
