@@ -5,3 +5,4 @@
 //! networks, [`agent`] knows nothing of files, and [`train`] wires them together.
 
 pub mod doctor;
+pub mod replay;

@@ -1,0 +1,838 @@
+//! Frame-deduplicated replay buffer for pixel and state observations, with n-step returns.
+//!
+//! # Storage model
+//!
+//! The buffer is a ring of `capacity + 1` *slots*. Every call to
+//! [`start_episode`](ReplayBuffer::start_episode) or [`push`](ReplayBuffer::push) fills one
+//! slot with one frame (a single rendered `3 x H x W` u8 image, or one f32 state vector) and,
+//! for `push`, the action, reward and env discount of the step that led to that frame. A
+//! stacked observation is rebuilt from the `frame_stack` most recent frames of its episode at
+//! sample time; at the start of an episode the first frame is repeated, exactly as the env's
+//! frame-stack wrapper does (oldest frame first). A 64x64 pixel transition thus costs one
+//! 12,288-byte frame plus 13 bytes of bookkeeping (for a 1-d action), instead of two 9-frame
+//! stacks.
+//!
+//! # Transition ids
+//!
+//! Slots are numbered by a global counter that never wraps (`u64`), starting at 0 and
+//! increasing by one per `start_episode` or `push`. The transition *id* is the slot number of
+//! its observation: transition `s` has observation frame `s`, action and reward stored at slot
+//! `s + 1`, and its (n-step) next observation at slot `s + k`. A transition is *available*
+//! (counted by [`len`](ReplayBuffer::len), returned by [`ids`](ReplayBuffer::ids), drawn by
+//! [`sample`](ReplayBuffer::sample)) when
+//! - every frame it references (its observation stack, clamped at the episode start, up to the
+//!   next observation `s + k`) is still in the ring, so overwriting old data never yields a
+//!   stack that mixes two episodes or a lost next frame, and
+//! - its n-step window is complete: `n` further steps were pushed, or the episode ended
+//!   (`last`) after `k < n` steps.
+//!
+//! Because each episode's first frame takes a slot too, the ring keeps at most `capacity`
+//! transitions; for episodes of length `T` about `capacity * T / (T + 1)` of them.
+//!
+//! # n-step returns
+//!
+//! With `k` the steps in the window (`n`, or fewer when the episode ends first),
+//! `reward = sum_{j<k} r_j * prod_{i<j} (gamma * d_i)` and
+//! `discount = prod_{j<k} (gamma * d_j)`, where `d` is the env discount pushed with each step.
+//! A time limit is not terminal (`d = 1`, `last = true`): the bootstrap uses `gamma^k` from
+//! the last next-observation. A true terminal has `d = 0`, which zeroes the bootstrap.
+//!
+//! # Randomness and resume
+//!
+//! The caller owns the RNG and passes it to [`sample`](ReplayBuffer::sample); any
+//! [`rand::Rng`] works. To continue the identical sample sequence after a resume use
+//! [`ReplayRng`] and [`save_with_rng`](ReplayBuffer::save_with_rng) /
+//! [`load_with_rng`](ReplayBuffer::load_with_rng), which store its state in the file.
+
+mod io;
+mod rng;
+
+pub use rng::ReplayRng;
+
+use std::path::PathBuf;
+
+/// Flag bit: the slot holds the first frame of an episode (no step leads to it).
+const FIRST: u8 = 1;
+/// Flag bit: the step into this slot was the episode's last (`last = true` in `push`).
+const LAST: u8 = 2;
+
+/// What one frame (one slot) holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ObsKind {
+    /// One rendered image per frame, u8, channel-first (`channels x height x width`; 3 for RGB).
+    Pixels {
+        /// Channels per frame (3 for RGB).
+        channels: usize,
+        /// Image height in pixels.
+        height: usize,
+        /// Image width in pixels.
+        width: usize,
+    },
+    /// One f32 state vector per frame.
+    State {
+        /// Length of the state vector.
+        dim: usize,
+    },
+}
+
+impl ObsKind {
+    /// Elements in one frame (`channels * height * width`, or `dim`).
+    pub fn frame_len(&self) -> usize {
+        match *self {
+            ObsKind::Pixels {
+                channels,
+                height,
+                width,
+            } => channels * height * width,
+            ObsKind::State { dim } => dim,
+        }
+    }
+
+    /// Bytes per element: 1 for pixels (u8), 4 for state (f32).
+    pub fn elem_bytes(&self) -> usize {
+        match self {
+            ObsKind::Pixels { .. } => 1,
+            ObsKind::State { .. } => 4,
+        }
+    }
+
+    fn name(&self) -> &'static str {
+        match self {
+            ObsKind::Pixels { .. } => "pixels",
+            ObsKind::State { .. } => "state",
+        }
+    }
+}
+
+/// Configuration of a [`ReplayBuffer`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayConfig {
+    /// Ring capacity in transitions (the ring has `capacity + 1` frame slots).
+    pub capacity: usize,
+    /// What a frame holds.
+    pub obs: ObsKind,
+    /// Frames per stacked observation: 3 for pixels, 1 for state.
+    pub frame_stack: usize,
+    /// Length of an action vector.
+    pub action_dim: usize,
+    /// Steps per n-step return (1 = ordinary one-step TD).
+    pub n_step: usize,
+    /// Discount factor of the n-step sum and bootstrap.
+    pub gamma: f32,
+}
+
+impl ReplayConfig {
+    /// Pixel replay: 3-channel `height x width` frames, stacks of 3, one-step returns.
+    pub fn pixels(capacity: usize, height: usize, width: usize, action_dim: usize) -> Self {
+        ReplayConfig {
+            capacity,
+            obs: ObsKind::Pixels {
+                channels: 3,
+                height,
+                width,
+            },
+            frame_stack: 3,
+            action_dim,
+            n_step: 1,
+            gamma: 0.99,
+        }
+    }
+
+    /// State replay: `dim`-long f32 observations, no stacking, one-step returns.
+    pub fn state(capacity: usize, dim: usize, action_dim: usize) -> Self {
+        ReplayConfig {
+            capacity,
+            obs: ObsKind::State { dim },
+            frame_stack: 1,
+            action_dim,
+            n_step: 1,
+            gamma: 0.99,
+        }
+    }
+
+    /// Elements of one stacked observation in a [`Batch`] row (`frame_stack * frame_len`).
+    pub fn obs_len(&self) -> usize {
+        self.frame_stack * self.obs.frame_len()
+    }
+
+    /// Checks that the configuration is usable.
+    pub fn validate(&self) -> Result<(), ReplayError> {
+        let bad = |why: String| Err(ReplayError::InvalidConfig(why));
+        if self.capacity == 0 {
+            return bad("capacity must be at least 1".into());
+        }
+        if self.obs.frame_len() == 0 {
+            return bad(format!("{:?} has an empty frame", self.obs));
+        }
+        if self.frame_stack == 0 {
+            return bad("frame_stack must be at least 1".into());
+        }
+        if self.n_step == 0 {
+            return bad("n_step must be at least 1".into());
+        }
+        if !(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma)) {
+            return bad(format!("gamma must be in [0, 1], got {}", self.gamma));
+        }
+        let slot = per_slot_bytes(self);
+        if (self.capacity as u64)
+            .checked_add(1)
+            .and_then(|s| s.checked_mul(slot))
+            .is_none_or(|b| b > isize::MAX as u64)
+        {
+            return bad(format!(
+                "capacity {} is too large to address",
+                self.capacity
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One frame handed to the buffer: a borrowed slice, copied in.
+#[derive(Debug, Clone, Copy)]
+pub enum Frame<'a> {
+    /// One image, `channels * height * width` u8, channel-first (not a stack).
+    Pixels(&'a [u8]),
+    /// One state vector of `dim` f32.
+    State(&'a [f32]),
+}
+
+impl Frame<'_> {
+    fn kind_name(&self) -> &'static str {
+        match self {
+            Frame::Pixels(_) => "pixels",
+            Frame::State(_) => "state",
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Frame::Pixels(f) => f.len(),
+            Frame::State(f) => f.len(),
+        }
+    }
+}
+
+/// A sampled batch in contiguous, row-major buffers, ready for `tch::Tensor::from_slice`.
+///
+/// For pixels, `obs_u8` and `next_obs_u8` hold `size * frame_stack * channels * height *
+/// width` bytes (row `b` is a `frame_stack*channels x height x width` stack, oldest frame
+/// first) and the f32 observation vectors are empty; for state it is the other way round.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Batch {
+    /// Rows in the batch.
+    pub size: usize,
+    /// Stacked pixel observations (pixels only).
+    pub obs_u8: Vec<u8>,
+    /// Stacked pixel observations after k steps (pixels only).
+    pub next_obs_u8: Vec<u8>,
+    /// State observations, `size * frame_stack * dim` (state only).
+    pub obs_f32: Vec<f32>,
+    /// State observations after k steps (state only).
+    pub next_obs_f32: Vec<f32>,
+    /// Actions, `size * action_dim`.
+    pub action: Vec<f32>,
+    /// n-step discounted sum of the raw (unscaled) rewards, `size`.
+    pub reward: Vec<f32>,
+    /// Multiplier of the bootstrap value: `gamma^k * product of env discounts`, `size`.
+    pub discount: Vec<f32>,
+    /// Transition id of each row (see the module docs), `size`.
+    pub ids: Vec<u64>,
+}
+
+impl Batch {
+    /// Buffers for `size` rows of transitions from a buffer configured by `cfg`.
+    pub fn new(cfg: &ReplayConfig, size: usize) -> Batch {
+        let obs = size * cfg.obs_len();
+        let (n_u8, n_f32) = match cfg.obs {
+            ObsKind::Pixels { .. } => (obs, 0),
+            ObsKind::State { .. } => (0, obs),
+        };
+        Batch {
+            size,
+            obs_u8: vec![0; n_u8],
+            next_obs_u8: vec![0; n_u8],
+            obs_f32: vec![0.0; n_f32],
+            next_obs_f32: vec![0.0; n_f32],
+            action: vec![0.0; size * cfg.action_dim],
+            reward: vec![0.0; size],
+            discount: vec![0.0; size],
+            ids: vec![0; size],
+        }
+    }
+
+    fn check(&self, cfg: &ReplayConfig) -> Result<(), ReplayError> {
+        let obs = self.size * cfg.obs_len();
+        let (n_u8, n_f32) = match cfg.obs {
+            ObsKind::Pixels { .. } => (obs, 0),
+            ObsKind::State { .. } => (0, obs),
+        };
+        let ok = self.obs_u8.len() == n_u8
+            && self.next_obs_u8.len() == n_u8
+            && self.obs_f32.len() == n_f32
+            && self.next_obs_f32.len() == n_f32
+            && self.action.len() == self.size * cfg.action_dim
+            && self.reward.len() == self.size
+            && self.discount.len() == self.size
+            && self.ids.len() == self.size;
+        if ok {
+            Ok(())
+        } else {
+            Err(ReplayError::BatchMismatch { size: self.size })
+        }
+    }
+}
+
+/// Errors of the replay buffer, each with a message meant for the person running training.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The configuration cannot be used.
+    #[error("invalid replay configuration: {0}")]
+    InvalidConfig(String),
+    /// The buffer would not fit in memory.
+    #[error(
+        "replay buffer of capacity {capacity} needs {} but only {} is available \
+         (MemAvailable in /proc/meminfo); use a capacity of at most {suggested_capacity}",
+        human_bytes(*.needed),
+        human_bytes(*.available)
+    )]
+    InsufficientMemory {
+        /// Bytes the buffer needs.
+        needed: u64,
+        /// Bytes available.
+        available: u64,
+        /// The capacity asked for.
+        capacity: usize,
+        /// A capacity that fits in 90% of the available memory.
+        suggested_capacity: usize,
+    },
+    /// A frame of the wrong kind or length.
+    #[error(
+        "frame mismatch: buffer stores {expected_kind} frames of {expected_len} elements, got {got_kind} with {got_len}"
+    )]
+    FrameMismatch {
+        /// The kind the buffer stores.
+        expected_kind: &'static str,
+        /// Elements per frame the buffer stores.
+        expected_len: usize,
+        /// The kind passed in.
+        got_kind: &'static str,
+        /// Elements passed in.
+        got_len: usize,
+    },
+    /// An action of the wrong length.
+    #[error("action has {got} elements, the buffer expects action_dim = {expected}")]
+    ActionLen {
+        /// Configured action_dim.
+        expected: usize,
+        /// Length passed in.
+        got: usize,
+    },
+    /// A reward or discount that is NaN or infinite.
+    #[error("non-finite {what} pushed: {value}")]
+    NonFinite {
+        /// "reward" or "discount".
+        what: &'static str,
+        /// The value.
+        value: f32,
+    },
+    /// `push` without an episode open.
+    #[error(
+        "push called with no episode open: call start_episode after reset (and after a step with last = true)"
+    )]
+    NoOpenEpisode,
+    /// Nothing to sample yet.
+    #[error("the replay buffer has no sampleable transitions yet")]
+    Empty,
+    /// The batch buffers do not match the configuration.
+    #[error(
+        "batch buffers do not match the replay configuration for size {size}; build it with Batch::new"
+    )]
+    BatchMismatch {
+        /// The batch's size field.
+        size: usize,
+    },
+    /// A transition id that is not (or no longer, or not yet) available.
+    #[error("transition {id} is not available in the buffer")]
+    NotAvailable {
+        /// The id asked for.
+        id: u64,
+    },
+    /// A row index past the batch end.
+    #[error("row {row} is outside a batch of size {size}")]
+    RowOutOfRange {
+        /// Row asked for.
+        row: usize,
+        /// Batch size.
+        size: usize,
+    },
+    /// An I/O failure while saving or loading.
+    #[error("replay file {}: {source}", .path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The failure.
+        source: std::io::Error,
+    },
+    /// The file is not a replay buffer file.
+    #[error("{} is not a replay buffer file (bad magic header)", .path.display())]
+    NotReplayFile {
+        /// The file.
+        path: PathBuf,
+    },
+    /// The file has a format version this build cannot read.
+    #[error("replay file {} has format version {found}; this build reads version {supported}", .path.display())]
+    UnsupportedVersion {
+        /// The file.
+        path: PathBuf,
+        /// Version in the file.
+        found: u32,
+        /// Version this build reads.
+        supported: u32,
+    },
+    /// The file ends early.
+    #[error("replay file {} is truncated: {actual} bytes, expected {expected}", .path.display())]
+    Truncated {
+        /// The file.
+        path: PathBuf,
+        /// Bytes expected.
+        expected: u64,
+        /// Bytes found.
+        actual: u64,
+    },
+    /// The file's contents are inconsistent.
+    #[error("replay file {} is corrupt: {reason}", .path.display())]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn human_bytes(b: u64) -> String {
+    const GB: f64 = 1e9;
+    if b as f64 >= 0.1 * GB {
+        format!("{:.2} GB ({b} bytes)", b as f64 / GB)
+    } else {
+        format!("{:.1} MB ({b} bytes)", b as f64 / 1e6)
+    }
+}
+
+/// Bytes per ring slot: one frame, one action, reward, discount and the flags byte.
+fn per_slot_bytes(cfg: &ReplayConfig) -> u64 {
+    (cfg.obs.frame_len() * cfg.obs.elem_bytes() + cfg.action_dim * 4 + 4 + 4 + 1) as u64
+}
+
+/// `MemAvailable` from `/proc/meminfo` in bytes; `None` where it cannot be read.
+pub fn mem_available() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    parse_mem_available(&text)
+}
+
+fn parse_mem_available(meminfo: &str) -> Option<u64> {
+    let line = meminfo.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let mut parts = line["MemAvailable:".len()..].split_whitespace();
+    let value: u64 = parts.next()?.parse().ok()?;
+    match parts.next() {
+        Some("kB") | Some("KB") | Some("kb") => value.checked_mul(1024),
+        None => Some(value),
+        Some(_) => None,
+    }
+}
+
+/// The frame-deduplicated replay ring; see the [module docs](self) for the model.
+#[derive(Debug)]
+pub struct ReplayBuffer {
+    cfg: ReplayConfig,
+    /// Ring slots (`capacity + 1`).
+    slots: usize,
+    /// Elements per frame.
+    frame_len: usize,
+    /// `slots * frame_len` bytes (pixels; empty for state).
+    frames_u8: Vec<u8>,
+    /// `slots * frame_len` floats (state; empty for pixels).
+    frames_f32: Vec<f32>,
+    /// `slots * action_dim`: the action of the step into each slot.
+    action: Vec<f32>,
+    /// Reward of the step into each slot.
+    reward: Vec<f32>,
+    /// Env discount of the step into each slot.
+    discount: Vec<f32>,
+    /// [`FIRST`] / [`LAST`] bits per slot.
+    flags: Vec<u8>,
+    /// Global number of the next slot to write.
+    head: u64,
+    /// Global number of the oldest slot still held.
+    tail: u64,
+    /// Slots in `[tail, head)` flagged [`FIRST`].
+    firsts: u64,
+    /// An episode is open (started and not ended by `last`).
+    open: bool,
+}
+
+impl ReplayBuffer {
+    /// Creates a buffer, refusing with [`ReplayError::InsufficientMemory`] when
+    /// [`bytes_needed`](Self::bytes_needed) exceeds `MemAvailable` (unchecked where
+    /// `/proc/meminfo` cannot be read). Memory is reserved up front (zeroed pages, which the
+    /// OS commits as the ring fills).
+    pub fn new(cfg: ReplayConfig) -> Result<Self, ReplayError> {
+        Self::with_memory_limit(cfg, mem_available())
+    }
+
+    /// Like [`new`](Self::new) but checks against `available` bytes (`None`: no check).
+    pub fn with_memory_limit(
+        cfg: ReplayConfig,
+        available: Option<u64>,
+    ) -> Result<Self, ReplayError> {
+        cfg.validate()?;
+        if let Some(available) = available {
+            Self::check_memory(&cfg, available)?;
+        }
+        let slots = cfg.capacity + 1;
+        let frame_len = cfg.obs.frame_len();
+        let (n_u8, n_f32) = match cfg.obs {
+            ObsKind::Pixels { .. } => (slots * frame_len, 0),
+            ObsKind::State { .. } => (0, slots * frame_len),
+        };
+        Ok(ReplayBuffer {
+            frames_u8: vec![0; n_u8],
+            frames_f32: vec![0.0; n_f32],
+            action: vec![0.0; slots * cfg.action_dim],
+            reward: vec![0.0; slots],
+            discount: vec![0.0; slots],
+            flags: vec![0; slots],
+            slots,
+            frame_len,
+            head: 0,
+            tail: 0,
+            firsts: 0,
+            open: false,
+            cfg,
+        })
+    }
+
+    /// Bytes a full buffer for `cfg` occupies (frames plus per-step bookkeeping).
+    pub fn bytes_needed(cfg: &ReplayConfig) -> u64 {
+        (cfg.capacity as u64 + 1) * per_slot_bytes(cfg) + std::mem::size_of::<Self>() as u64
+    }
+
+    /// The largest capacity whose buffer fits in 90% of `available` bytes.
+    pub fn suggested_capacity(cfg: &ReplayConfig, available: u64) -> usize {
+        let budget = available / 10 * 9;
+        let fixed = std::mem::size_of::<Self>() as u64;
+        let slots = budget.saturating_sub(fixed) / per_slot_bytes(cfg);
+        slots.saturating_sub(1).min(usize::MAX as u64) as usize
+    }
+
+    /// `Ok` when a buffer for `cfg` fits in `available` bytes, else
+    /// [`ReplayError::InsufficientMemory`] with the bytes needed and a capacity that fits.
+    pub fn check_memory(cfg: &ReplayConfig, available: u64) -> Result<(), ReplayError> {
+        let needed = Self::bytes_needed(cfg);
+        if needed <= available {
+            Ok(())
+        } else {
+            Err(ReplayError::InsufficientMemory {
+                needed,
+                available,
+                capacity: cfg.capacity,
+                suggested_capacity: Self::suggested_capacity(cfg, available),
+            })
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ReplayConfig {
+        &self.cfg
+    }
+
+    /// Steps pushed since creation (slots written, including episode starts); the next slot id.
+    pub fn total_slots_written(&self) -> u64 {
+        self.head
+    }
+
+    fn pos(&self, g: u64) -> usize {
+        (g % self.slots as u64) as usize
+    }
+
+    fn flag(&self, g: u64, bit: u8) -> bool {
+        self.flags[self.pos(g)] & bit != 0
+    }
+
+    fn check_frame(&self, frame: &Frame) -> Result<(), ReplayError> {
+        let kind_ok = matches!(
+            (frame, self.cfg.obs),
+            (Frame::Pixels(_), ObsKind::Pixels { .. }) | (Frame::State(_), ObsKind::State { .. })
+        );
+        if kind_ok && frame.len() == self.frame_len {
+            Ok(())
+        } else {
+            Err(ReplayError::FrameMismatch {
+                expected_kind: self.cfg.obs.name(),
+                expected_len: self.frame_len,
+                got_kind: frame.kind_name(),
+                got_len: frame.len(),
+            })
+        }
+    }
+
+    /// Claims the slot at `head`, dropping the oldest when the ring is full; returns its index.
+    fn advance(&mut self) -> usize {
+        if self.head - self.tail == self.slots as u64 {
+            if self.flag(self.tail, FIRST) {
+                self.firsts -= 1;
+            }
+            self.tail += 1;
+        }
+        let p = self.pos(self.head);
+        self.head += 1;
+        p
+    }
+
+    fn write_frame(&mut self, p: usize, frame: Frame) {
+        let range = p * self.frame_len..(p + 1) * self.frame_len;
+        match frame {
+            Frame::Pixels(f) => self.frames_u8[range].copy_from_slice(f),
+            Frame::State(f) => self.frames_f32[range].copy_from_slice(f),
+        }
+    }
+
+    /// Records the first observation of an episode (after reset). If the previous episode
+    /// was never closed by a `push` with `last = true`, it is closed here as a truncation
+    /// (its last step keeps the discount it was pushed with).
+    pub fn start_episode(&mut self, first: Frame) -> Result<(), ReplayError> {
+        self.check_frame(&first)?;
+        if self.open && self.head > self.tail {
+            let p = self.pos(self.head - 1);
+            self.flags[p] |= LAST;
+        }
+        let p = self.advance();
+        self.write_frame(p, first);
+        let ad = self.cfg.action_dim;
+        self.action[p * ad..(p + 1) * ad].fill(0.0);
+        self.reward[p] = 0.0;
+        self.discount[p] = 1.0;
+        self.flags[p] = FIRST;
+        self.firsts += 1;
+        self.open = true;
+        Ok(())
+    }
+
+    /// Records one step of the open episode: the `action` taken, the raw `reward`, the env
+    /// `discount` (1 for a non-terminal step, including a time-limit end; 0 for a true
+    /// terminal), the observation `next` that followed, and whether the episode ended
+    /// (`last`). Checks everything before changing the buffer.
+    pub fn push(
+        &mut self,
+        action: &[f32],
+        reward: f32,
+        discount: f32,
+        next: Frame,
+        last: bool,
+    ) -> Result<(), ReplayError> {
+        if !self.open {
+            return Err(ReplayError::NoOpenEpisode);
+        }
+        if action.len() != self.cfg.action_dim {
+            return Err(ReplayError::ActionLen {
+                expected: self.cfg.action_dim,
+                got: action.len(),
+            });
+        }
+        for (what, value) in [("reward", reward), ("discount", discount)] {
+            if !value.is_finite() {
+                return Err(ReplayError::NonFinite { what, value });
+            }
+        }
+        self.check_frame(&next)?;
+        let p = self.advance();
+        self.write_frame(p, next);
+        let ad = self.cfg.action_dim;
+        self.action[p * ad..(p + 1) * ad].copy_from_slice(action);
+        self.reward[p] = reward;
+        self.discount[p] = discount;
+        self.flags[p] = if last { LAST } else { 0 };
+        self.open = !last;
+        Ok(())
+    }
+
+    /// `Some(k)`, the steps in its n-step window, when transition `s` is available.
+    fn window(&self, s: u64) -> Option<usize> {
+        if s < self.tail || s + 1 >= self.head || self.flag(s + 1, FIRST) {
+            return None;
+        }
+        // The observation stack must reach its episode start or stay inside the ring.
+        let mut g = s;
+        for _ in 1..self.cfg.frame_stack {
+            if self.flag(g, FIRST) {
+                break;
+            }
+            if g == self.tail {
+                return None;
+            }
+            g -= 1;
+        }
+        for k in 1..=self.cfg.n_step {
+            let t = s + k as u64;
+            if t >= self.head {
+                return None;
+            }
+            if k == self.cfg.n_step || self.flag(t, LAST) {
+                return Some(k);
+            }
+        }
+        unreachable!("n_step >= 1")
+    }
+
+    /// Transitions available for sampling (see the module docs); at most `capacity`.
+    pub fn len(&self) -> usize {
+        if self.head - self.tail < 2 {
+            return 0;
+        }
+        let (tail, head) = (self.tail, self.head);
+        // Candidates s in [tail, head - 1) whose next slot continues the episode.
+        let firsts_after_tail = self.firsts - u64::from(self.flag(tail, FIRST));
+        let mut n = (head - 1 - tail) - firsts_after_tail;
+        // Only the first frame_stack - 1 and last n_step candidates can fail otherwise.
+        let lo_end = (tail + self.cfg.frame_stack as u64 - 1).min(head - 1);
+        let hi_start = head
+            .saturating_sub(self.cfg.n_step as u64)
+            .max(lo_end)
+            .max(tail);
+        for s in (tail..lo_end).chain(hi_start..head - 1) {
+            if !self.flag(s + 1, FIRST) && self.window(s).is_none() {
+                n -= 1;
+            }
+        }
+        n as usize
+    }
+
+    /// No transition is available.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The configured capacity in transitions.
+    pub fn capacity(&self) -> usize {
+        self.cfg.capacity
+    }
+
+    /// Ids of all available transitions, oldest first.
+    pub fn ids(&self) -> impl Iterator<Item = u64> + '_ {
+        (self.tail..self.head.saturating_sub(1)).filter(|&s| self.window(s).is_some())
+    }
+
+    /// Whether transition `id` is available.
+    pub fn contains(&self, id: u64) -> bool {
+        self.window(id).is_some()
+    }
+
+    /// Copies the stack of `frame_stack` frames ending at slot `g` into `dst`, oldest first,
+    /// repeating the episode's first frame where the episode is younger than the stack.
+    fn copy_stack<T: Copy>(&self, frames: &[T], g: u64, dst: &mut [T]) {
+        let fs = self.cfg.frame_stack;
+        let fl = self.frame_len;
+        let mut back = 0;
+        while back + 1 < fs && !self.flag(g - back as u64, FIRST) {
+            back += 1;
+        }
+        for (i, chunk) in dst.chunks_exact_mut(fl).enumerate() {
+            let p = self.pos(g - (fs - 1 - i).min(back) as u64);
+            chunk.copy_from_slice(&frames[p * fl..(p + 1) * fl]);
+        }
+    }
+
+    /// Writes transition `s` with window `k` into row `row` of `out` (already checked).
+    fn write_row(&self, s: u64, k: usize, out: &mut Batch, row: usize) {
+        let ol = self.cfg.obs_len();
+        let obs = row * ol..(row + 1) * ol;
+        let next = s + k as u64;
+        match self.cfg.obs {
+            ObsKind::Pixels { .. } => {
+                self.copy_stack(&self.frames_u8, s, &mut out.obs_u8[obs.clone()]);
+                self.copy_stack(&self.frames_u8, next, &mut out.next_obs_u8[obs]);
+            }
+            ObsKind::State { .. } => {
+                self.copy_stack(&self.frames_f32, s, &mut out.obs_f32[obs.clone()]);
+                self.copy_stack(&self.frames_f32, next, &mut out.next_obs_f32[obs]);
+            }
+        }
+        let ad = self.cfg.action_dim;
+        let p = self.pos(s + 1);
+        out.action[row * ad..(row + 1) * ad].copy_from_slice(&self.action[p * ad..(p + 1) * ad]);
+        let mut ret = 0.0f32;
+        let mut disc = 1.0f32;
+        for j in 1..=k as u64 {
+            let p = self.pos(s + j);
+            ret += disc * self.reward[p];
+            disc *= self.cfg.gamma * self.discount[p];
+        }
+        out.reward[row] = ret;
+        out.discount[row] = disc;
+        out.ids[row] = s;
+    }
+
+    /// Fills all `out.size` rows with transitions drawn uniformly (with replacement) from the
+    /// available ones, using `rng`. Allocation-free.
+    pub fn sample(&self, rng: &mut impl rand::Rng, out: &mut Batch) -> Result<(), ReplayError> {
+        out.check(&self.cfg)?;
+        if self.is_empty() {
+            return Err(ReplayError::Empty);
+        }
+        // Rejection sampling over the candidate range is exactly uniform over the available
+        // transitions; unavailable ones are about one per episode plus a few at the edges.
+        let candidates = self.head - 1 - self.tail;
+        for row in 0..out.size {
+            loop {
+                let s = self.tail + rng.random_range(0..candidates);
+                if let Some(k) = self.window(s) {
+                    self.write_row(s, k, out, row);
+                    break;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes transition `id` into row `row` of `out`.
+    pub fn fetch(&self, id: u64, out: &mut Batch, row: usize) -> Result<(), ReplayError> {
+        out.check(&self.cfg)?;
+        if row >= out.size {
+            return Err(ReplayError::RowOutOfRange {
+                row,
+                size: out.size,
+            });
+        }
+        let k = self.window(id).ok_or(ReplayError::NotAvailable { id })?;
+        self.write_row(id, k, out, row);
+        Ok(())
+    }
+
+    /// Fills rows `0..ids.len()` of `out` with the given transitions.
+    pub fn sample_ids(&self, ids: &[u64], out: &mut Batch) -> Result<(), ReplayError> {
+        for (row, &id) in ids.iter().enumerate() {
+            self.fetch(id, out, row)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_meminfo() {
+        let text = "MemTotal:       24000000 kB\nMemAvailable:   1000 kB\n";
+        assert_eq!(parse_mem_available(text), Some(1_024_000));
+        assert_eq!(parse_mem_available("MemTotal: 5 kB\n"), None);
+        assert!(mem_available().is_some_and(|b| b > 0));
+    }
+
+    #[test]
+    fn paper_buffer_size_is_about_12_gb() {
+        let cfg = ReplayConfig::pixels(1_000_000, 64, 64, 1);
+        let b = ReplayBuffer::bytes_needed(&cfg);
+        assert!((12_288_000_000..12_350_000_000).contains(&b), "{b}");
+    }
+}
