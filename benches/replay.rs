@@ -5,8 +5,15 @@
 //! (RSS growth from /proc/self/statm). Goal: at most 12.5 KB.
 //!
 //! Speed: times sampling a batch of 64 and 256 stacked transitions (9x64x64 u8 obs and next
-//! obs) from that buffer into the batch buffers, and then into tch tensors. Goal: under 2 ms
+//! obs) from that buffer into the batch buffers, and then into tch tensors, either copied
+//! (`Tensor::from_slice`) or wrapped without a copy (`Tensor::from_blob`). Goal: under 2 ms
 //! for 256 on one core.
+//!
+//! `from_slice` allocates two fresh 9.4 MB tensors per 256-batch; with glibc's default
+//! malloc thresholds these may be mmapped and page-faulted in on every call, which can
+//! triple that variant's time. Running with
+//! `GLIBC_TUNABLES=glibc.malloc.mmap_threshold=67108864:glibc.malloc.trim_threshold=268435456`
+//! shows the steady cost.
 //!
 //! Run: `cargo bench --bench replay` (quick: `cargo bench --bench replay -- --quick`).
 
@@ -16,7 +23,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
-use tch::Tensor;
+use tch::{Device, Kind, Tensor};
 
 /// Counts live heap bytes.
 struct Counting;
@@ -134,6 +141,42 @@ fn main() {
                 (obs, next, action, reward, discount)
             })
         });
+        // The alternative for the agent: wrap the pixel buffers without copying (the
+        // tensors must be dropped, or copied to the GPU, before the batch is sampled again).
+        group.bench_with_input(
+            BenchmarkId::new("into_tensors_zero_copy", size),
+            &size,
+            |b, _| {
+                b.iter(|| {
+                    buf.sample(&mut rng, &mut batch).unwrap();
+                    let dims = [n, stack, side, side];
+                    // SAFETY: the tensors borrow `batch`'s buffers, which stay alive and
+                    // unchanged until the tensors are dropped at the end of this iteration.
+                    let (obs, next) = unsafe {
+                        (
+                            Tensor::from_blob(
+                                batch.obs_u8.as_ptr(),
+                                &dims,
+                                &[],
+                                Kind::Uint8,
+                                Device::Cpu,
+                            ),
+                            Tensor::from_blob(
+                                batch.next_obs_u8.as_ptr(),
+                                &dims,
+                                &[],
+                                Kind::Uint8,
+                                Device::Cpu,
+                            ),
+                        )
+                    };
+                    let action = Tensor::from_slice(&batch.action).view([n, 1]);
+                    let reward = Tensor::from_slice(&batch.reward);
+                    let discount = Tensor::from_slice(&batch.discount);
+                    (obs, next, action, reward, discount)
+                })
+            },
+        );
     }
     group.finish();
     c.final_summary();
