@@ -4,11 +4,11 @@
 //! Data flows one way: [`env`] knows nothing of the agent, [`replay`] knows nothing of the
 //! networks, [`agent`] knows nothing of files, and [`train`] wires them together.
 
+pub mod agent;
+pub mod cli;
 pub mod doctor;
 pub mod env;
 pub mod render;
-pub mod agent;
-pub mod cli;
 pub mod replay;
 pub mod report;
 pub mod train;
