@@ -49,4 +49,21 @@ fn main() {
         println!("cargo:rustc-cfg=ddpg_cuda_linked");
     }
     println!("cargo::rustc-check-cfg=cfg(ddpg_cuda_linked)");
+
+    // The commit the program is built from, recorded in each run's config.toml.
+    let commit = std::process::Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    if let Some(c) = commit {
+        let dirty = std::process::Command::new("git")
+            .args(["status", "--porcelain", "--untracked-files=no"])
+            .output()
+            .is_ok_and(|o| !o.stdout.is_empty());
+        println!("cargo:rustc-env=DDPG_PIXELS_GIT_COMMIT={c}{}", if dirty { "-dirty" } else { "" });
+    }
+    println!("cargo:rerun-if-changed=.git/HEAD");
+    println!("cargo:rerun-if-changed=.git/index");
 }
