@@ -4,4 +4,6 @@
 //! Data flows one way: [`env`] knows nothing of the agent, [`replay`] knows nothing of the
 //! networks, [`agent`] knows nothing of files, and [`train`] wires them together.
 
+pub mod agent;
 pub mod doctor;
+pub mod replay;
