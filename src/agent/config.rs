@@ -1,0 +1,337 @@
+//! Every hyperparameter of the agent in one struct, and the named presets.
+//!
+//! A preset is a complete [`AgentConfig`]; any field can be overridden afterwards, either in
+//! code or from a TOML/JSON table with [`AgentConfig::with_overrides`]. Unknown keys are
+//! rejected so that a typo never silently falls back to a default.
+
+use serde::{Deserialize, Serialize};
+
+use super::AgentError;
+
+/// How the exploration noise added to `mu(s)` is drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Exploration {
+    /// Ornstein-Uhlenbeck process (the paper): `x += theta * (0 - x) * dt + sigma * sqrt(dt) * N(0, 1)`,
+    /// reset at every episode start.
+    Ou,
+    /// Independent Gaussian noise whose std decays linearly from `std_start` to `std_end`
+    /// over `std_steps` environment steps (DrQ-v2).
+    Gaussian,
+}
+
+/// Range the u8 pixels are mapped to inside the encoder's forward pass.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PixelRange {
+    /// `x / 255` in [0, 1] (the paper).
+    ZeroOne,
+    /// `x / 255 - 0.5` in [-0.5, 0.5] (DrQ-v2).
+    Centered,
+}
+
+/// Numeric precision of the forward/backward compute (issue 8). Only `fp32` is implemented;
+/// the field is reserved so configs stay forward compatible.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// Plain float32 everywhere.
+    Fp32,
+}
+
+/// All hyperparameters of the DDPG agent. Values of the presets are listed in
+/// [`AgentConfig::preset`]; `Default` is the `default` preset for pixels.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentConfig {
+    // ---- optimisation ----
+    /// Adam learning rate of the actor (and of the actor's own encoder when
+    /// `separate_encoders`).
+    pub actor_lr: f64,
+    /// Adam learning rate of the critic and of the encoder that the critic loss trains.
+    pub critic_lr: f64,
+    /// Adam beta1.
+    pub adam_beta1: f64,
+    /// Adam beta2.
+    pub adam_beta2: f64,
+    /// Adam epsilon.
+    pub adam_eps: f64,
+    /// Classic L2 weight decay added to the critic head's gradient (`g += wd * theta`; paper 1e-2).
+    /// The encoder is not decayed.
+    pub critic_weight_decay: f64,
+    /// Soft target update rate: `theta' <- tau * theta + (1 - tau) * theta'`.
+    pub tau: f64,
+    /// Multiplier applied to the replay's (n-step summed) raw reward in the TD target.
+    pub reward_scale: f64,
+    /// Actor (and target) updates happen every `policy_delay` critic updates (TD3: 2; 1 = DDPG).
+    pub policy_delay: u64,
+
+    // ---- values read by the train loop / replay (the agent itself does not use them) ----
+    /// Discount per environment step. The replay folds it into `Batch::discount`.
+    pub gamma: f64,
+    /// n-step returns: the replay sums `n_step` rewards and gives `gamma^n` in `Batch::discount`.
+    pub n_step: usize,
+    /// Minibatch size the train loop samples.
+    pub batch_size: usize,
+    /// Replay capacity in transitions.
+    pub replay_capacity: usize,
+    /// Uniform random actions (see `Agent::random_action`) for this many env steps at the start.
+    pub warmup_steps: u64,
+
+    // ---- networks ----
+    /// Hidden layer widths of the actor and critic MLPs (paper: 400, 300 state; 200, 200 pixels).
+    pub hidden: Vec<usize>,
+    /// Index of the critic layer whose input the action joins: 0 = at the input (concatenated
+    /// with the features), 1 = after the first hidden layer (paper, state).
+    pub critic_action_layer: usize,
+    /// Number of filters of each conv layer of the pixel encoder.
+    pub conv_filters: usize,
+    /// Kernel size of the conv layers.
+    pub conv_kernel: usize,
+    /// Stride of each conv layer; its length is the number of conv layers.
+    pub conv_strides: Vec<usize>,
+    /// Width of the Linear + LayerNorm + tanh trunk after the conv layers (DrQ-v2); 0 = no trunk,
+    /// the flattened conv features feed the MLPs directly (paper).
+    pub trunk_dim: usize,
+    /// Pixel value range inside the encoder.
+    pub pixel_range: PixelRange,
+    /// Final layer init: uniform in [-x, x] for weights and biases (paper: 3e-3 state, 3e-4
+    /// pixels). 0 = the same fan-in uniform as the other layers (PyTorch's default).
+    /// Every other layer: uniform in [-1/sqrt(fan_in), 1/sqrt(fan_in)].
+    pub final_layer_init: f64,
+    /// Batch normalisation (paper): on the state input / after each conv layer, after each
+    /// hidden layer of the actor, and after the critic's hidden layers before the action joins.
+    pub batch_norm: bool,
+    /// Separate encoders for actor and critic (paper), each trained by its own loss, instead of
+    /// one shared encoder trained by the critic with the actor reading detached features.
+    pub separate_encoders: bool,
+    /// Twin critics, the minimum of the two target Qs in the TD target (TD3 / DrQ-v2).
+    pub twin_critics: bool,
+
+    // ---- augmentation ----
+    /// Random-shift augmentation (DrQ): pad `augment_pad` pixels by replication, crop back at a
+    /// random offset; independent offsets for obs and next_obs. Pixels only.
+    pub augment: bool,
+    /// Padding of the random shift in pixels.
+    pub augment_pad: usize,
+
+    // ---- exploration ----
+    /// Exploration noise kind.
+    pub exploration: Exploration,
+    /// OU mean reversion rate.
+    pub ou_theta: f64,
+    /// OU diffusion.
+    pub ou_sigma: f64,
+    /// OU time step.
+    pub ou_dt: f64,
+    /// Gaussian exploration std at step 0.
+    pub std_start: f64,
+    /// Gaussian exploration std after `std_steps`.
+    pub std_end: f64,
+    /// Env steps over which the Gaussian std decays linearly.
+    pub std_steps: u64,
+    /// Target policy smoothing (TD3): std of the noise added to mu'(s'); 0 = off.
+    pub target_noise: f64,
+    /// If true the target smoothing std is the current Gaussian exploration std instead of
+    /// `target_noise` (DrQ-v2). Only used when `target_noise > 0`.
+    pub target_noise_follows_schedule: bool,
+    /// Clip of the target smoothing noise.
+    pub target_noise_clip: f64,
+
+    /// Compute precision (issue 8; only fp32 today).
+    pub precision: Precision,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self::default_preset(true)
+    }
+}
+
+const PRESETS: &[&str] = &["default", "paper"];
+
+/// Names accepted by [`AgentConfig::preset`].
+pub fn preset_names() -> &'static [&'static str] {
+    PRESETS
+}
+
+impl AgentConfig {
+    /// A named preset for pixels (`pixels = true`) or state.
+    ///
+    /// `paper` (Lillicrap et al. 2016): actor/critic lr 1e-4/1e-3, critic L2 1e-2, gamma 0.99,
+    /// tau 1e-3, replay 1e6, batch 64 (state) / 16 (pixels), 400-300 (state) / 200-200 (pixels)
+    /// ReLU MLPs with the action after the critic's first layer (state) or at the first fully
+    /// connected layer (pixels), 3 conv layers of 32 3x3 filters (stride 2, 1, 1), pixels in
+    /// [0, 1], final layer init 3e-3 / 3e-4, OU(0.15, 0.2), reward scale 1 / 0.1, batch norm,
+    /// separate encoders, no n-step, no augmentation, single critic, no warm-up.
+    ///
+    /// `default` (tuned for fast CPU learning of cartpole swing-up): shared encoder with a
+    /// 50-d LayerNorm+tanh trunk, 200-200 MLPs (400-300 for state), action at the critic input
+    /// for pixels (after the first layer for state), pixels in [-0.5, 0.5], n-step 3, random
+    /// shift (pad 4), twin critics, target smoothing following the exploration std (clip 0.3),
+    /// Gaussian exploration 1.0 -> 0.1 over 50k steps, tau 0.01, lr 3e-4 both, batch 128
+    /// (pixels) / 256 (state), reward scale 0.1 / 1, no weight decay, no batch norm, 1000
+    /// warm-up steps, replay 1e6 (pixels 1e5).
+    pub fn preset(name: &str, pixels: bool) -> Result<AgentConfig, AgentError> {
+        match name {
+            "default" => Ok(Self::default_preset(pixels)),
+            "paper" => Ok(Self::paper_preset(pixels)),
+            other => Err(AgentError::Config(format!(
+                "unknown agent preset {other:?}; known: {}",
+                PRESETS.join(", ")
+            ))),
+        }
+    }
+
+    fn paper_preset(pixels: bool) -> Self {
+        AgentConfig {
+            actor_lr: 1e-4,
+            critic_lr: 1e-3,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+            critic_weight_decay: 1e-2,
+            tau: 1e-3,
+            reward_scale: if pixels { 0.1 } else { 1.0 },
+            policy_delay: 1,
+            gamma: 0.99,
+            n_step: 1,
+            batch_size: if pixels { 16 } else { 64 },
+            replay_capacity: 1_000_000,
+            warmup_steps: 0,
+            hidden: if pixels {
+                vec![200, 200]
+            } else {
+                vec![400, 300]
+            },
+            critic_action_layer: if pixels { 0 } else { 1 },
+            conv_filters: 32,
+            conv_kernel: 3,
+            conv_strides: vec![2, 1, 1],
+            trunk_dim: 0,
+            pixel_range: PixelRange::ZeroOne,
+            final_layer_init: if pixels { 3e-4 } else { 3e-3 },
+            batch_norm: true,
+            separate_encoders: true,
+            twin_critics: false,
+            augment: false,
+            augment_pad: 4,
+            exploration: Exploration::Ou,
+            ou_theta: 0.15,
+            ou_sigma: 0.2,
+            ou_dt: 1.0,
+            std_start: 0.2,
+            std_end: 0.2,
+            std_steps: 1,
+            target_noise: 0.0,
+            target_noise_follows_schedule: false,
+            target_noise_clip: 0.5,
+            precision: Precision::Fp32,
+        }
+    }
+
+    fn default_preset(pixels: bool) -> Self {
+        AgentConfig {
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+            critic_weight_decay: 0.0,
+            tau: 0.01,
+            reward_scale: if pixels { 0.1 } else { 1.0 },
+            policy_delay: 1,
+            gamma: 0.99,
+            n_step: 3,
+            batch_size: if pixels { 128 } else { 256 },
+            replay_capacity: if pixels { 100_000 } else { 1_000_000 },
+            warmup_steps: 1000,
+            hidden: if pixels {
+                vec![200, 200]
+            } else {
+                vec![400, 300]
+            },
+            critic_action_layer: if pixels { 0 } else { 1 },
+            conv_filters: 32,
+            conv_kernel: 3,
+            conv_strides: vec![2, 1, 1],
+            trunk_dim: 50,
+            pixel_range: PixelRange::Centered,
+            final_layer_init: 0.0,
+            batch_norm: false,
+            separate_encoders: false,
+            twin_critics: true,
+            augment: pixels,
+            augment_pad: 4,
+            exploration: Exploration::Gaussian,
+            ou_theta: 0.15,
+            ou_sigma: 0.2,
+            ou_dt: 1.0,
+            std_start: 1.0,
+            std_end: 0.1,
+            std_steps: 50_000,
+            target_noise: 0.2,
+            target_noise_follows_schedule: true,
+            target_noise_clip: 0.3,
+            precision: Precision::Fp32,
+        }
+    }
+
+    /// Applies overrides from a serde value (e.g. a parsed TOML table or JSON object) on top of
+    /// this config. Unknown keys and wrongly typed values are errors.
+    pub fn with_overrides(&self, overrides: &serde_json::Value) -> Result<AgentConfig, AgentError> {
+        let mut base = serde_json::to_value(self)
+            .map_err(|e| AgentError::Config(format!("serialise: {e}")))?;
+        let (Some(dst), Some(src)) = (base.as_object_mut(), overrides.as_object()) else {
+            return Err(AgentError::Config(
+                "overrides must be a table/object".into(),
+            ));
+        };
+        for (k, v) in src {
+            dst.insert(k.clone(), v.clone());
+        }
+        let cfg: AgentConfig = serde_json::from_value(base)
+            .map_err(|e| AgentError::Config(format!("bad agent override: {e}")))?;
+        Ok(cfg)
+    }
+
+    /// Checks value ranges; called by `Agent::new`.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        let bad = |m: String| Err(AgentError::Config(m));
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return bad(format!("tau must be in (0, 1], got {}", self.tau));
+        }
+        if !(self.actor_lr > 0.0 && self.critic_lr > 0.0) {
+            return bad("learning rates must be > 0".into());
+        }
+        if !(0.0..1.0).contains(&self.adam_beta1) || !(0.0..1.0).contains(&self.adam_beta2) {
+            return bad("adam betas must be in [0, 1)".into());
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("hidden must be a non-empty list of positive widths".into());
+        }
+        if self.critic_action_layer > self.hidden.len() - 1 {
+            return bad(format!(
+                "critic_action_layer {} must be < the number of hidden layers {}",
+                self.critic_action_layer,
+                self.hidden.len()
+            ));
+        }
+        if self.conv_strides.is_empty() || self.conv_strides.contains(&0) {
+            return bad("conv_strides must be a non-empty list of positive strides".into());
+        }
+        if self.conv_filters == 0 || self.conv_kernel == 0 {
+            return bad("conv_filters and conv_kernel must be > 0".into());
+        }
+        if self.policy_delay == 0 {
+            return bad("policy_delay must be >= 1".into());
+        }
+        if self.n_step == 0 || self.batch_size == 0 {
+            return bad("n_step and batch_size must be >= 1".into());
+        }
+        if self.final_layer_init < 0.0 || self.target_noise < 0.0 || self.target_noise_clip < 0.0 {
+            return bad("final_layer_init, target_noise and target_noise_clip must be >= 0".into());
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,770 @@
+//! The DDPG agent (Lillicrap et al. 2016) from pixels or from state, with the later options
+//! (n-step, random-shift augmentation, twin critics and target smoothing, LayerNorm trunk).
+//!
+//! One code path serves both observation kinds: the pixel variant runs a conv encoder, the
+//! state variant passes the state vector through (optionally batch-normalised), and the same
+//! actor/critic MLPs and update follow.
+//!
+//! Layout of the pixel agent with the shared encoder (the default):
+//! - the encoder (+ trunk) is trained by the critic loss only; the actor reads detached
+//!   features;
+//! - a soft-updated target encoder, target critic and target actor compute the TD target
+//!   `y = reward_scale * r + discount * min_i Q'_i(s', mu'(s') [+ clipped noise])`,
+//!   where `discount` comes from the replay (it already holds gamma^n and env discounts).
+//!
+//! Parameters of each group (encoder, critic, actor) live in one flat buffer (see
+//! [`params`]); Adam ([`optim`]) and the soft updates are single passes over those buffers,
+//! and their state is checkpointed bit-exactly ([`checkpoint`]).
+
+pub mod checkpoint;
+pub mod config;
+pub mod networks;
+pub mod noise;
+pub mod optim;
+pub mod params;
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+pub use config::{AgentConfig, Exploration, PixelRange, Precision, preset_names};
+use networks::{Critic, Encoder, Mlp};
+use noise::{AgentRng, OuNoise, linear_schedule};
+use optim::Adam;
+use params::{Builder, ParamSet};
+
+use crate::replay::Batch;
+
+/// Errors of the agent module.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// Invalid configuration value or unknown preset.
+    #[error("agent config: {0}")]
+    Config(String),
+    /// Input of the wrong size or kind.
+    #[error("agent input: {0}")]
+    Shape(String),
+    /// Device not available or not understood.
+    #[error("device: {0}")]
+    Device(String),
+    /// Checkpoint unreadable, foreign or not matching this agent.
+    #[error("checkpoint {path}: {msg}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        msg: String,
+    },
+    /// File system error.
+    #[error("io: {0}")]
+    Io(#[from] std::io::Error),
+    /// libtorch error.
+    #[error("torch: {0}")]
+    Torch(#[from] tch::TchError),
+}
+
+/// What the agent observes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ObsShape {
+    /// Stacked frames, u8, channel-first (channels = 3 * frames).
+    Pixels {
+        /// Channels (9 for 3 RGB frames).
+        channels: usize,
+        /// Image height.
+        height: usize,
+        /// Image width.
+        width: usize,
+    },
+    /// A state vector, f32.
+    State {
+        /// Its length (5 for cartpole).
+        dim: usize,
+    },
+}
+
+impl ObsShape {
+    /// Numbers per observation.
+    pub fn numel(&self) -> usize {
+        match *self {
+            ObsShape::Pixels {
+                channels,
+                height,
+                width,
+            } => channels * height * width,
+            ObsShape::State { dim } => dim,
+        }
+    }
+
+    /// True for pixels.
+    pub fn is_pixels(&self) -> bool {
+        matches!(self, ObsShape::Pixels { .. })
+    }
+}
+
+/// Losses and mean Q of one update (NaN where not fetched or not computed this update).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// Critic MSE (summed over twin heads).
+    pub critic_loss: f32,
+    /// `-mean Q(s, mu(s))`; NaN on updates where the actor is delayed.
+    pub actor_loss: f32,
+    /// Mean of the first critic's Q(s, a) over the batch.
+    pub q_mean: f32,
+}
+
+impl UpdateStats {
+    fn nan() -> Self {
+        UpdateStats {
+            critic_loss: f32::NAN,
+            actor_loss: f32::NAN,
+            q_mean: f32::NAN,
+        }
+    }
+}
+
+/// Which parts of an update to run (see [`Agent::update_parts`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct UpdateParts {
+    /// Critic (and critic encoder) gradient step.
+    pub critic: bool,
+    /// Actor (and actor encoder, if separate) gradient step.
+    pub actor: bool,
+    /// Soft target updates of every group.
+    pub targets: bool,
+}
+
+/// A batch uploaded to the device.
+struct Prepared {
+    obs: Tensor,
+    next_obs: Tensor,
+    reward: Tensor,
+    discount: Tensor,
+    action: Tensor,
+    target_noise: Option<Tensor>,
+}
+
+/// Online network, its soft-updated target and its optimiser.
+pub struct Group {
+    /// Trained parameters.
+    pub online: ParamSet,
+    /// Target copy.
+    pub target: ParamSet,
+    /// Adam state for `online`.
+    pub adam: Adam,
+}
+
+impl Group {
+    fn new(online: ParamSet, lr: f64, cfg: &AgentConfig, wd: f64) -> Self {
+        let target = online.target_copy();
+        let adam = Adam::new(
+            &online.data,
+            lr,
+            cfg.adam_beta1,
+            cfg.adam_beta2,
+            cfg.adam_eps,
+            wd,
+        );
+        Group {
+            online,
+            target,
+            adam,
+        }
+    }
+
+    fn step(&mut self, grad: Option<Tensor>) {
+        if let Some(g) = grad {
+            self.adam.step(&self.online.data, g);
+        }
+    }
+
+    fn soft_update(&mut self, tau: f64) {
+        self.target.soft_update_from(&self.online, tau);
+    }
+}
+
+/// Parses `auto`, `cpu`, `cuda` or `cuda:N`. `auto` is CUDA when available, else CPU;
+/// asking for CUDA where there is none is an error.
+pub fn parse_device(s: &str) -> Result<Device, AgentError> {
+    let s = s.trim().to_ascii_lowercase();
+    let cuda = |i: usize| {
+        if tch::Cuda::is_available() && i < tch::Cuda::device_count() as usize {
+            Ok(Device::Cuda(i))
+        } else {
+            Err(AgentError::Device(format!(
+                "cuda:{i} requested but libtorch sees {} CUDA device(s) (CPU-only libtorch or no GPU); use --device cpu or auto",
+                if tch::Cuda::is_available() {
+                    tch::Cuda::device_count()
+                } else {
+                    0
+                }
+            )))
+        }
+    };
+    match s.as_str() {
+        "auto" => Ok(Device::cuda_if_available()),
+        "cpu" => Ok(Device::Cpu),
+        "cuda" | "gpu" => cuda(0),
+        _ => match s.strip_prefix("cuda:").map(str::parse::<usize>) {
+            Some(Ok(i)) => cuda(i),
+            _ => Err(AgentError::Device(format!(
+                "unknown device {s:?}; use auto, cpu, cuda or cuda:N"
+            ))),
+        },
+    }
+}
+
+/// The DDPG agent.
+pub struct Agent {
+    cfg: AgentConfig,
+    obs: ObsShape,
+    action_dim: usize,
+    device: Device,
+    encoder: Encoder,
+    critic: Critic,
+    actor: Mlp,
+    /// Encoder trained by the critic (shared with the actor unless `separate_encoders`).
+    enc: Group,
+    critic_g: Group,
+    /// The actor's own encoder (`separate_encoders` only).
+    actor_enc: Option<Group>,
+    actor_g: Group,
+    rng: AgentRng,
+    ou: OuNoise,
+    updates: u64,
+}
+
+fn host_tensor_u8(data: &[u8], shape: &[i64], device: Device) -> Tensor {
+    // SAFETY: the tensor borrows `data`; it is either copied to another device right away or
+    // used only inside the caller, while `data` is alive (nothing derived from it escapes: the
+    // first op on it allocates a new tensor).
+    let t = unsafe { Tensor::from_blob(data.as_ptr(), shape, &[], Kind::Uint8, Device::Cpu) };
+    if device == Device::Cpu {
+        t
+    } else {
+        t.to_device(device)
+    }
+}
+
+/// Random shift (DrQ): replicate-pad by `pad` and crop back at per-sample offsets
+/// `shifts` (B, 2) in [0, 2 pad]. Done as one gather with clamped indices (replicate padding
+/// is index clamping), on u8, on the device.
+pub fn random_shift(x: &Tensor, shifts: &Tensor, pad: i64) -> Tensor {
+    let s = x.size();
+    let (b, c, h, w) = (s[0], s[1], s[2], s[3]);
+    let dev = x.device();
+    let opt = (Kind::Int64, dev);
+    let dy = shifts.narrow(1, 0, 1).view([b, 1, 1, 1]) - pad;
+    let dx = shifts.narrow(1, 1, 1).view([b, 1, 1, 1]) - pad;
+    let rows = (Tensor::arange(h, opt).view([1, 1, h, 1]) + dy).clamp(0, h - 1);
+    let cols = (Tensor::arange(w, opt).view([1, 1, 1, w]) + dx).clamp(0, w - 1);
+    let bi = Tensor::arange(b, opt).view([b, 1, 1, 1]);
+    let ci = Tensor::arange(c, opt).view([1, c, 1, 1]);
+    x.index(&[Some(bi), Some(ci), Some(rows), Some(cols)])
+}
+
+impl Agent {
+    /// Builds the networks (weights from `seed`), their targets and optimisers on `device`.
+    pub fn new(
+        cfg: &AgentConfig,
+        obs: ObsShape,
+        action_dim: usize,
+        device: Device,
+        seed: u64,
+    ) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        if action_dim == 0 || obs.numel() == 0 {
+            return Err(AgentError::Config(
+                "action_dim and observation size must be > 0".into(),
+            ));
+        }
+        if let ObsShape::Pixels { height, width, .. } = obs {
+            let k = cfg.conv_kernel;
+            if height < k || width < k {
+                return Err(AgentError::Config(format!(
+                    "image {height}x{width} smaller than the kernel {k}"
+                )));
+            }
+        }
+        if let Device::Cuda(i) = device
+            && (!tch::Cuda::is_available() || i >= tch::Cuda::device_count() as usize)
+        {
+            return Err(AgentError::Device(format!("cuda:{i} is not available")));
+        }
+        let mut rng = AgentRng::new(seed);
+        let a = action_dim as i64;
+
+        let mut be = Builder::default();
+        let encoder = Encoder::build(cfg, &obs, &mut be);
+        encoder.check().map_err(AgentError::Config)?;
+        let feat = encoder.out_dim();
+        let enc = Group::new(be.build(&mut rng, device), cfg.critic_lr, cfg, 0.0);
+
+        let mut bc = Builder::default();
+        let critic = Critic::build(cfg, feat, a, &mut bc);
+        let critic_g = Group::new(
+            bc.build(&mut rng, device),
+            cfg.critic_lr,
+            cfg,
+            cfg.critic_weight_decay,
+        );
+
+        let actor_enc = if cfg.separate_encoders {
+            let mut b = Builder::default();
+            let _ = Encoder::build(cfg, &obs, &mut b);
+            Some(Group::new(
+                b.build(&mut rng, device),
+                cfg.actor_lr,
+                cfg,
+                0.0,
+            ))
+        } else {
+            None
+        };
+
+        let mut ba = Builder::default();
+        let actor = Mlp::actor(cfg, feat, a, &mut ba);
+        let actor_g = Group::new(ba.build(&mut rng, device), cfg.actor_lr, cfg, 0.0);
+
+        Ok(Agent {
+            cfg: cfg.clone(),
+            obs,
+            action_dim,
+            device,
+            encoder,
+            critic,
+            actor,
+            enc,
+            critic_g,
+            actor_enc,
+            actor_g,
+            rng,
+            ou: OuNoise::new(action_dim, cfg.ou_theta, cfg.ou_sigma, cfg.ou_dt),
+            updates: 0,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &AgentConfig {
+        &self.cfg
+    }
+
+    /// The observation shape.
+    pub fn obs_shape(&self) -> ObsShape {
+        self.obs
+    }
+
+    /// Action dimensions.
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+
+    /// The device the networks live on.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// Number of updates done so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// The parameter groups as `(name, group)`: `encoder`, `critic`, [`actor_encoder`], `actor`.
+    pub fn groups(&self) -> Vec<(&'static str, &Group)> {
+        let mut v = vec![("encoder", &self.enc), ("critic", &self.critic_g)];
+        if let Some(g) = &self.actor_enc {
+            v.push(("actor_encoder", g));
+        }
+        v.push(("actor", &self.actor_g));
+        v
+    }
+
+    fn groups_mut(&mut self) -> Vec<(&'static str, &mut Group)> {
+        let mut v = vec![("encoder", &mut self.enc), ("critic", &mut self.critic_g)];
+        if let Some(g) = &mut self.actor_enc {
+            v.push(("actor_encoder", g));
+        }
+        v.push(("actor", &mut self.actor_g));
+        v
+    }
+
+    fn obs_tensor(
+        &self,
+        u8s: Option<&[u8]>,
+        f32s: Option<&[f32]>,
+        n: usize,
+    ) -> Result<Tensor, AgentError> {
+        let b = n as i64;
+        match self.obs {
+            ObsShape::Pixels {
+                channels,
+                height,
+                width,
+            } => {
+                let d = u8s
+                    .ok_or_else(|| AgentError::Shape("pixel agent needs u8 observations".into()))?;
+                if d.len() != n * self.obs.numel() {
+                    return Err(AgentError::Shape(format!(
+                        "pixel observations: expected {} bytes ({n} x {channels}x{height}x{width}), got {}",
+                        n * self.obs.numel(),
+                        d.len()
+                    )));
+                }
+                Ok(host_tensor_u8(
+                    d,
+                    &[b, channels as i64, height as i64, width as i64],
+                    self.device,
+                ))
+            }
+            ObsShape::State { dim } => {
+                let d = f32s.ok_or_else(|| {
+                    AgentError::Shape("state agent needs f32 observations".into())
+                })?;
+                if d.len() != n * dim {
+                    return Err(AgentError::Shape(format!(
+                        "state observations: expected {} floats ({n} x {dim}), got {}",
+                        n * dim,
+                        d.len()
+                    )));
+                }
+                Ok(Tensor::from_slice(d)
+                    .view([b, dim as i64])
+                    .to_device(self.device))
+            }
+        }
+    }
+
+    /// Action for one observation (pixels: `obs_u8`, C*H*W bytes; state: `obs_f32`), with
+    /// exploration noise when `explore`, clamped to [-1, 1]. `step` (env steps so far) drives
+    /// the Gaussian std schedule.
+    pub fn act(
+        &mut self,
+        obs_u8: Option<&[u8]>,
+        obs_f32: Option<&[f32]>,
+        explore: bool,
+        step: u64,
+    ) -> Result<Vec<f32>, AgentError> {
+        let x = self.obs_tensor(obs_u8, obs_f32, 1)?;
+        let mu = tch::no_grad(|| {
+            let enc = self.actor_enc.as_ref().unwrap_or(&self.enc);
+            let f = self.encoder.forward(&enc.online, &x, false);
+            self.actor.forward(&self.actor_g.online, &f, None, false)
+        });
+        let mu: Vec<f32> = Vec::try_from(mu.to_device(Device::Cpu).view([-1]))?;
+        let mut out = mu;
+        if explore {
+            match self.cfg.exploration {
+                Exploration::Ou => {
+                    let n = self.ou.sample(&mut self.rng);
+                    out.iter_mut().zip(n).for_each(|(a, e)| *a += *e as f32);
+                }
+                Exploration::Gaussian => {
+                    let sd = self.exploration_std(step);
+                    for a in out.iter_mut() {
+                        *a += (sd * self.rng.normal()) as f32;
+                    }
+                }
+            }
+        }
+        out.iter_mut().for_each(|a| *a = a.clamp(-1.0, 1.0));
+        Ok(out)
+    }
+
+    /// The Gaussian exploration std at `step` (the schedule; also used for target smoothing
+    /// when `target_noise_follows_schedule`).
+    pub fn exploration_std(&self, step: u64) -> f64 {
+        linear_schedule(
+            self.cfg.std_start,
+            self.cfg.std_end,
+            self.cfg.std_steps,
+            step,
+        )
+    }
+
+    /// A uniform random action in [-1, 1] from the agent's seeded RNG (warm-up).
+    pub fn random_action(&mut self) -> Vec<f32> {
+        (0..self.action_dim)
+            .map(|_| self.rng.uniform_range(-1.0, 1.0) as f32)
+            .collect()
+    }
+
+    /// Resets the OU process (call at every episode start).
+    pub fn reset_noise(&mut self) {
+        self.ou.reset();
+    }
+
+    /// One gradient update of critic (and encoder), actor and targets; fetches the stats (one
+    /// host sync). See [`Agent::update_with`].
+    pub fn update(&mut self, batch: &Batch, step: u64) -> Result<UpdateStats, AgentError> {
+        self.update_with(batch, step, true)
+    }
+
+    fn check_batch(&self, batch: &Batch) -> Result<(), AgentError> {
+        let n = batch.size;
+        let a = self.action_dim;
+        if n == 0 {
+            return Err(AgentError::Shape("empty batch".into()));
+        }
+        if self.cfg.batch_norm && n < 2 {
+            return Err(AgentError::Shape(
+                "batch norm needs batches of at least 2".into(),
+            ));
+        }
+        let chk = |what: &str, got: usize, want: usize| {
+            if got != want {
+                Err(AgentError::Shape(format!(
+                    "batch.{what}: expected {want} values, got {got}"
+                )))
+            } else {
+                Ok(())
+            }
+        };
+        chk("action", batch.action.len(), n * a)?;
+        chk("reward", batch.reward.len(), n)?;
+        chk("discount", batch.discount.len(), n)?;
+        let m = n * self.obs.numel();
+        if self.obs.is_pixels() {
+            chk("obs_u8", batch.obs_u8.len(), m)?;
+            chk("next_obs_u8", batch.next_obs_u8.len(), m)?;
+        } else {
+            chk("obs_f32", batch.obs_f32.len(), m)?;
+            chk("next_obs_f32", batch.next_obs_f32.len(), m)?;
+        }
+        Ok(())
+    }
+
+    /// One update. `fetch_stats = false` skips copying the losses to the host (the returned
+    /// stats are NaN), so on CUDA the update runs without any host synchronisation.
+    pub fn update_with(
+        &mut self,
+        batch: &Batch,
+        step: u64,
+        fetch_stats: bool,
+    ) -> Result<UpdateStats, AgentError> {
+        let actor_turn = (self.updates + 1) % self.cfg.policy_delay == 0;
+        let parts = UpdateParts {
+            critic: true,
+            actor: actor_turn,
+            targets: actor_turn,
+        };
+        self.update_parts(batch, step, parts, fetch_stats)
+    }
+
+    /// Uploads a batch: (obs, next_obs, reward, discount, action, target noise), augmenting
+    /// pixels when configured. Draws from the RNG exactly as an update does.
+    fn prepare(&mut self, batch: &Batch, step: u64) -> Result<Prepared, AgentError> {
+        self.check_batch(batch)?;
+        let n = batch.size;
+        let b = n as i64;
+        let a = self.action_dim as i64;
+        let dev = self.device;
+        let mut obs = self.obs_tensor(Some(&batch.obs_u8), Some(&batch.obs_f32), n)?;
+        let mut next_obs =
+            self.obs_tensor(Some(&batch.next_obs_u8), Some(&batch.next_obs_f32), n)?;
+        if self.cfg.augment && self.obs.is_pixels() {
+            let hi = 2 * self.cfg.augment_pad as u64 + 1;
+            let sh: Vec<i64> = (0..4 * n).map(|_| self.rng.below(hi) as i64).collect();
+            let sh = Tensor::from_slice(&sh).view([2, b, 2]).to_device(dev);
+            let pad = self.cfg.augment_pad as i64;
+            obs = random_shift(&obs, &sh.get(0), pad);
+            next_obs = random_shift(&next_obs, &sh.get(1), pad);
+        }
+        // Small per-sample inputs in one upload: reward, discount, action, target noise.
+        let smoothing = self.cfg.target_noise > 0.0;
+        let mut small = Vec::with_capacity(n * (2 + 2 * self.action_dim));
+        small.extend_from_slice(&batch.reward);
+        small.extend_from_slice(&batch.discount);
+        small.extend_from_slice(&batch.action);
+        if smoothing {
+            let sd = if self.cfg.target_noise_follows_schedule {
+                self.exploration_std(step)
+            } else {
+                self.cfg.target_noise
+            };
+            let c = self.cfg.target_noise_clip;
+            for _ in 0..n * self.action_dim {
+                small.push((sd * self.rng.normal()).clamp(-c, c) as f32);
+            }
+        }
+        let small = Tensor::from_slice(&small).to_device(dev);
+        Ok(Prepared {
+            obs,
+            next_obs,
+            reward: small.narrow(0, 0, b).view([b, 1]),
+            discount: small.narrow(0, b, b).view([b, 1]),
+            action: small.narrow(0, 2 * b, b * a).view([b, a]),
+            target_noise: smoothing.then(|| small.narrow(0, 2 * b + b * a, b * a).view([b, a])),
+        })
+    }
+
+    /// `y = reward_scale * r + discount * min_i Q'_i(s', clamp(mu'(s') + noise))`, no graph.
+    fn target_of(&self, p: &Prepared) -> Tensor {
+        tch::no_grad(|| {
+            let nf = self.encoder.forward(&self.enc.target, &p.next_obs, false);
+            let nfa = match &self.actor_enc {
+                Some(g) => self.encoder.forward(&g.target, &p.next_obs, false),
+                None => nf.shallow_clone(),
+            };
+            let mut na = self.actor.forward(&self.actor_g.target, &nfa, None, false);
+            if let Some(t) = &p.target_noise {
+                na = (na + t).clamp(-1.0, 1.0);
+            }
+            let qs = self.critic.all(&self.critic_g.target, &nf, &na, false);
+            let tq = qs
+                .iter()
+                .skip(1)
+                .fold(qs[0].shallow_clone(), |m, q| m.minimum(q));
+            &p.reward * self.cfg.reward_scale + &p.discount * tq
+        })
+    }
+
+    /// The TD targets the next update would regress on (one per sample; consumes RNG draws
+    /// like an update does). For tests and diagnostics.
+    pub fn td_target(&mut self, batch: &Batch, step: u64) -> Result<Vec<f32>, AgentError> {
+        let p = self.prepare(batch, step)?;
+        let y = self.target_of(&p);
+        Ok(Vec::try_from(y.to_device(Device::Cpu).view([-1]))?)
+    }
+
+    /// Q(s, a) of the online first critic head in evaluation mode, for `n` observations
+    /// (`obs_u8` or `obs_f32`) and `n * action_dim` actions.
+    pub fn q_values(
+        &self,
+        obs_u8: Option<&[u8]>,
+        obs_f32: Option<&[f32]>,
+        action: &[f32],
+        n: usize,
+    ) -> Result<Vec<f32>, AgentError> {
+        if n == 0 || action.len() != n * self.action_dim {
+            return Err(AgentError::Shape(format!(
+                "q_values: expected {} actions for {n} observations, got {}",
+                n * self.action_dim,
+                action.len()
+            )));
+        }
+        let x = self.obs_tensor(obs_u8, obs_f32, n)?;
+        let a = Tensor::from_slice(action)
+            .view([n as i64, self.action_dim as i64])
+            .to_device(self.device);
+        let q = tch::no_grad(|| {
+            let f = self.encoder.forward(&self.enc.online, &x, false);
+            self.critic.q1(&self.critic_g.online, &f, &a, false)
+        });
+        Ok(Vec::try_from(q.to_device(Device::Cpu).view([-1]))?)
+    }
+
+    /// An update with chosen parts: the critic (and its encoder) step, the actor step, the soft
+    /// target update. [`Agent::update_with`] picks them from `policy_delay`; calling the parts
+    /// separately is for tests of gradient routing.
+    #[doc(hidden)]
+    pub fn update_parts(
+        &mut self,
+        batch: &Batch,
+        step: u64,
+        parts: UpdateParts,
+        fetch_stats: bool,
+    ) -> Result<UpdateStats, AgentError> {
+        let p = self.prepare(batch, step)?;
+        let dev = self.device;
+        let mut closs = None;
+        let mut q_mean = None;
+        // Features of obs from the critic's encoder, computed once and reused (detached) by
+        // the actor loss.
+        let mut feat = None;
+        if parts.critic {
+            let y = self.target_of(&p);
+            let f = self.encoder.forward(&self.enc.online, &p.obs, true);
+            let qs = self.critic.all(&self.critic_g.online, &f, &p.action, true);
+            let mut loss = qs[0].mse_loss(&y, tch::Reduction::Mean);
+            for q in &qs[1..] {
+                loss += q.mse_loss(&y, tch::Reduction::Mean);
+            }
+            q_mean = Some(qs[0].detach().mean(Kind::Float));
+            let mut g = ParamSet::flat_grad_of(&loss, &[&self.enc.online, &self.critic_g.online])
+                .into_iter();
+            let (ge, gc) = (g.next().flatten(), g.next().flatten());
+            self.enc.step(ge);
+            self.critic_g.step(gc);
+            closs = Some(loss.detach());
+            feat = Some(f.detach());
+        }
+        self.updates += 1;
+
+        let mut aloss = None;
+        if parts.actor {
+            let fd = match feat {
+                Some(f) => f,
+                None => tch::no_grad(|| self.encoder.forward(&self.enc.online, &p.obs, true)),
+            };
+            let fa = match &self.actor_enc {
+                Some(g) => self.encoder.forward(&g.online, &p.obs, true),
+                None => fd.shallow_clone(),
+            };
+            let mu = self.actor.forward(&self.actor_g.online, &fa, None, true);
+            let q = self.critic.q1(&self.critic_g.online, &fd, &mu, true);
+            let loss = -q.mean(Kind::Float);
+            match &mut self.actor_enc {
+                Some(ae) => {
+                    let mut g = ParamSet::flat_grad_of(&loss, &[&ae.online, &self.actor_g.online])
+                        .into_iter();
+                    let (g1, g2) = (g.next().flatten(), g.next().flatten());
+                    ae.step(g1);
+                    self.actor_g.step(g2);
+                }
+                None => {
+                    let g = ParamSet::flat_grad_of(&loss, &[&self.actor_g.online])
+                        .pop()
+                        .flatten();
+                    self.actor_g.step(g);
+                }
+            }
+            aloss = Some(loss.detach());
+        }
+        if parts.targets {
+            let tau = self.cfg.tau;
+            for (_, g) in self.groups_mut() {
+                g.soft_update(tau);
+            }
+        }
+
+        if !fetch_stats {
+            return Ok(UpdateStats::nan());
+        }
+        let nan = || Tensor::from_slice(&[f32::NAN]).to_device(dev).view([]);
+        let st = Tensor::stack(
+            &[
+                closs.unwrap_or_else(nan),
+                aloss.unwrap_or_else(nan),
+                q_mean.unwrap_or_else(nan),
+            ],
+            0,
+        );
+        let v: Vec<f32> = Vec::try_from(st.to_device(Device::Cpu))?;
+        Ok(UpdateStats {
+            critic_loss: v[0],
+            actor_loss: v[1],
+            q_mean: v[2],
+        })
+    }
+
+    /// Saves networks, targets, optimiser states, RNG, noise state and counters to `path`
+    /// (safetensors; written to a temporary file and renamed, so a crash never leaves a
+    /// half-written checkpoint under `path`).
+    pub fn save(&self, path: &Path) -> Result<(), AgentError> {
+        checkpoint::save(self, path)
+    }
+
+    /// Restores everything [`Agent::save`] wrote. The file must come from an agent of the same
+    /// architecture (observation, action size, layer layout); otherwise a clear error is
+    /// returned and the agent is left unchanged.
+    pub fn load(&mut self, path: &Path) -> Result<(), AgentError> {
+        checkpoint::load(self, path)
+    }
+
+    /// Saves the acting networks only (encoder used by the actor as `encoder.*`, actor as
+    /// `actor.*`, PyTorch naming: `conv0.weight`, `fc0.bias`, `out.weight`, ...), as
+    /// safetensors loadable with `safetensors.torch.load_file`.
+    pub fn save_policy_safetensors(&self, path: &Path) -> Result<(), AgentError> {
+        checkpoint::save_policy(self, path)
+    }
+}

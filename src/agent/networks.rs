@@ -1,0 +1,342 @@
+//! The networks, written functionally over [`ParamSet`] views: the same structure value runs
+//! the online and the target copy (same layout, different flat buffers).
+
+use tch::{Kind, Tensor};
+
+use super::ObsShape;
+use super::config::{AgentConfig, PixelRange};
+use super::params::{Builder, Init, ParamSet};
+
+/// Indices of a linear (or conv) layer's weight and bias in its [`ParamSet`].
+#[derive(Clone, Copy, Debug)]
+pub struct Lin {
+    w: usize,
+    b: usize,
+}
+
+/// Indices of a batch-norm layer: affine params and running statistics.
+#[derive(Clone, Copy, Debug)]
+pub struct Bn {
+    w: usize,
+    b: usize,
+    mean: usize,
+    var: usize,
+}
+
+const BN_MOMENTUM: f64 = 0.01;
+const BN_EPS: f64 = 1e-5;
+const LN_EPS: f64 = 1e-5;
+
+fn fan_in_init(fan_in: i64) -> Init {
+    Init::Uniform(1.0 / (fan_in as f64).sqrt())
+}
+
+fn lin(b: &mut Builder, name: &str, fan_in: i64, out: i64, final_init: Option<f64>) -> Lin {
+    let init = final_init.map(Init::Uniform).unwrap_or(fan_in_init(fan_in));
+    Lin {
+        w: b.param(&format!("{name}.weight"), &[out, fan_in], init),
+        b: b.param(&format!("{name}.bias"), &[out], init),
+    }
+}
+
+fn bn(b: &mut Builder, name: &str, n: i64) -> Bn {
+    Bn {
+        w: b.param(&format!("{name}.weight"), &[n], Init::Const(1.0)),
+        b: b.param(&format!("{name}.bias"), &[n], Init::Const(0.0)),
+        mean: b.buffer(&format!("{name}.running_mean"), &[n], 0.0),
+        var: b.buffer(&format!("{name}.running_var"), &[n], 1.0),
+    }
+}
+
+fn apply_lin(ps: &ParamSet, l: Lin, x: &Tensor) -> Tensor {
+    x.linear(&ps.views[l.w], Some(&ps.views[l.b]))
+}
+
+fn apply_bn(ps: &ParamSet, n: Bn, x: &Tensor, train: bool) -> Tensor {
+    x.batch_norm(
+        Some(&ps.views[n.w]),
+        Some(&ps.views[n.b]),
+        Some(&ps.buf_views[n.mean]),
+        Some(&ps.buf_views[n.var]),
+        train,
+        BN_MOMENTUM,
+        BN_EPS,
+        true,
+    )
+}
+
+/// Pixel conv encoder or the state pass-through.
+#[derive(Clone, Debug)]
+pub enum Encoder {
+    /// Conv stack (ReLU after each conv, optional BN), optional Linear+LayerNorm+tanh trunk.
+    Pixels {
+        /// Conv layers and their optional batch norm.
+        convs: Vec<(Lin, Option<Bn>)>,
+        /// Stride per conv layer.
+        strides: Vec<i64>,
+        /// Linear, LayerNorm weight, LayerNorm bias.
+        trunk: Option<(Lin, usize, usize)>,
+        /// Pixels in [-0.5, 0.5] instead of [0, 1].
+        centered: bool,
+        /// Feature width out of the encoder.
+        out_dim: i64,
+        /// Input shape (C, H, W).
+        in_shape: [i64; 3],
+    },
+    /// The state vector itself, optionally batch-normalised (paper).
+    State {
+        /// Input batch norm.
+        bn: Option<Bn>,
+        /// State width.
+        dim: i64,
+    },
+}
+
+impl Encoder {
+    /// Declares the encoder's parameters in `b`.
+    pub fn build(cfg: &AgentConfig, obs: &ObsShape, b: &mut Builder) -> Encoder {
+        match *obs {
+            ObsShape::State { dim } => Encoder::State {
+                bn: cfg.batch_norm.then(|| bn(b, "bn_in", dim as i64)),
+                dim: dim as i64,
+            },
+            ObsShape::Pixels {
+                channels,
+                height,
+                width,
+            } => {
+                let k = cfg.conv_kernel as i64;
+                let f = cfg.conv_filters as i64;
+                let (mut c, mut h, mut w) = (channels as i64, height as i64, width as i64);
+                let mut convs = Vec::new();
+                for (i, &s) in cfg.conv_strides.iter().enumerate() {
+                    let s = s as i64;
+                    let init = fan_in_init(c * k * k);
+                    let l = Lin {
+                        w: b.param(&format!("conv{i}.weight"), &[f, c, k, k], init),
+                        b: b.param(&format!("conv{i}.bias"), &[f], init),
+                    };
+                    let n = cfg.batch_norm.then(|| bn(b, &format!("conv{i}.bn"), f));
+                    convs.push((l, n));
+                    c = f;
+                    h = (h - k) / s + 1;
+                    w = (w - k) / s + 1;
+                }
+                let flat = c * h * w;
+                let (trunk, out_dim) = if cfg.trunk_dim > 0 {
+                    let t = cfg.trunk_dim as i64;
+                    let l = lin(b, "trunk.linear", flat, t, None);
+                    let lw = b.param("trunk.ln.weight", &[t], Init::Const(1.0));
+                    let lb = b.param("trunk.ln.bias", &[t], Init::Const(0.0));
+                    (Some((l, lw, lb)), t)
+                } else {
+                    (None, flat)
+                };
+                Encoder::Pixels {
+                    convs,
+                    strides: cfg.conv_strides.iter().map(|&s| s as i64).collect(),
+                    trunk,
+                    centered: cfg.pixel_range == PixelRange::Centered,
+                    out_dim,
+                    in_shape: [channels as i64, height as i64, width as i64],
+                }
+            }
+        }
+    }
+
+    /// Width of the features.
+    pub fn out_dim(&self) -> i64 {
+        match self {
+            Encoder::Pixels { out_dim, .. } => *out_dim,
+            Encoder::State { dim, .. } => *dim,
+        }
+    }
+
+    /// Spatial size after the conv stack, `None` for state or if it would be empty.
+    pub fn check(&self) -> Result<(), String> {
+        if let Encoder::Pixels {
+            out_dim, in_shape, ..
+        } = self
+            && *out_dim <= 0
+        {
+            return Err(format!("image {in_shape:?} too small for the conv stack"));
+        }
+        Ok(())
+    }
+
+    /// Features of a batch. Pixels: `x` is u8 (B, C, H, W); the scaling to [0, 1] (or
+    /// [-0.5, 0.5]) is folded into the first conv's weights and bias (`conv(x/255, w) =
+    /// conv(x, w/255)`, and the -0.5 shift becomes a bias term since there is no padding), which
+    /// saves a pass over the largest tensor of the update. State: `x` is f32 (B, dim).
+    pub fn forward(&self, ps: &ParamSet, x: &Tensor, train: bool) -> Tensor {
+        match self {
+            Encoder::State { bn, .. } => match bn {
+                Some(n) => apply_bn(ps, *n, x, train),
+                None => x.shallow_clone(),
+            },
+            Encoder::Pixels {
+                convs,
+                strides,
+                trunk,
+                centered,
+                ..
+            } => {
+                let mut h = x.to_kind(Kind::Float);
+                for (i, ((l, n), &s)) in convs.iter().zip(strides).enumerate() {
+                    let (w, b) = (&ps.views[l.w], &ps.views[l.b]);
+                    h = if i == 0 {
+                        let w0 = w * (1.0 / 255.0);
+                        let b0 = if *centered {
+                            b - w0.sum_dim_intlist(&[1i64, 2, 3][..], false, None) * 127.5
+                        } else {
+                            b.shallow_clone()
+                        };
+                        // (x/255 - 0.5) * w = x * w/255 - 0.5 * sum(w) = x * w0 - 127.5 * sum(w0)
+                        h.conv2d(&w0, Some(&b0), [s, s], [0, 0], [1, 1], 1)
+                    } else {
+                        h.conv2d(w, Some(b), [s, s], [0, 0], [1, 1], 1)
+                    };
+                    if let Some(n) = n {
+                        h = apply_bn(ps, *n, &h, train);
+                    }
+                    h = h.relu();
+                }
+                let mut h = h.flatten(1, -1);
+                if let Some((l, lw, lb)) = trunk {
+                    let t = ps.views[*lw].size()[0];
+                    h = apply_lin(ps, *l, &h)
+                        .layer_norm(
+                            [t],
+                            Some(&ps.views[*lw]),
+                            Some(&ps.views[*lb]),
+                            LN_EPS,
+                            true,
+                        )
+                        .tanh();
+                }
+                h
+            }
+        }
+    }
+}
+
+/// An MLP head: hidden ReLU layers and a linear output, with an optional extra input (the
+/// action) concatenated at the input of layer `join`.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    layers: Vec<(Lin, Option<Bn>)>,
+    out: Lin,
+    join: Option<usize>,
+    tanh: bool,
+}
+
+impl Mlp {
+    /// The actor: features -> hidden -> action_dim, tanh. BN after every hidden layer when
+    /// `cfg.batch_norm`.
+    pub fn actor(cfg: &AgentConfig, in_dim: i64, action_dim: i64, b: &mut Builder) -> Mlp {
+        Self::build(cfg, in_dim, action_dim, None, true, b, "")
+    }
+
+    /// A critic head named `prefix`: (features, action) -> hidden -> 1, the action joining at
+    /// `cfg.critic_action_layer`; BN after the hidden layers before the join.
+    pub fn critic(
+        cfg: &AgentConfig,
+        in_dim: i64,
+        action_dim: i64,
+        b: &mut Builder,
+        prefix: &str,
+    ) -> Mlp {
+        let join = cfg.critic_action_layer;
+        Self::build(cfg, in_dim, 1, Some((join, action_dim)), false, b, prefix)
+    }
+
+    fn build(
+        cfg: &AgentConfig,
+        in_dim: i64,
+        out_dim: i64,
+        join: Option<(usize, i64)>,
+        tanh: bool,
+        b: &mut Builder,
+        prefix: &str,
+    ) -> Mlp {
+        let mut layers = Vec::new();
+        let mut d = in_dim;
+        for (i, &h) in cfg.hidden.iter().enumerate() {
+            if let Some((j, a)) = join
+                && j == i
+            {
+                d += a;
+            }
+            let h = h as i64;
+            let l = lin(b, &format!("{prefix}fc{i}"), d, h, None);
+            let bn_here = cfg.batch_norm && join.is_none_or(|(j, _)| i < j);
+            let n = bn_here.then(|| bn(b, &format!("{prefix}fc{i}.bn"), h));
+            layers.push((l, n));
+            d = h;
+        }
+        let fi = (cfg.final_layer_init > 0.0).then_some(cfg.final_layer_init);
+        let out = lin(b, &format!("{prefix}out"), d, out_dim, fi);
+        Mlp {
+            layers,
+            out,
+            join: join.map(|(j, _)| j),
+            tanh,
+        }
+    }
+
+    /// Forward pass; `extra` is the action for a critic.
+    pub fn forward(
+        &self,
+        ps: &ParamSet,
+        x: &Tensor,
+        extra: Option<&Tensor>,
+        train: bool,
+    ) -> Tensor {
+        let mut h = x.shallow_clone();
+        for (i, (l, n)) in self.layers.iter().enumerate() {
+            if let (Some(j), Some(a)) = (self.join, extra)
+                && j == i
+            {
+                h = Tensor::cat(&[&h, a], 1);
+            }
+            h = apply_lin(ps, *l, &h);
+            if let Some(n) = n {
+                h = apply_bn(ps, *n, &h, train);
+            }
+            h = h.relu();
+        }
+        let y = apply_lin(ps, self.out, &h);
+        if self.tanh { y.tanh() } else { y }
+    }
+}
+
+/// One or two critic heads over the same parameter set.
+#[derive(Clone, Debug)]
+pub struct Critic {
+    /// The heads (`q1.`, and `q2.` with twin critics).
+    pub heads: Vec<Mlp>,
+}
+
+impl Critic {
+    /// Declares the heads in `b`.
+    pub fn build(cfg: &AgentConfig, in_dim: i64, action_dim: i64, b: &mut Builder) -> Critic {
+        let n = if cfg.twin_critics { 2 } else { 1 };
+        let heads = (0..n)
+            .map(|i| Mlp::critic(cfg, in_dim, action_dim, b, &format!("q{}.", i + 1)))
+            .collect();
+        Critic { heads }
+    }
+
+    /// Q of every head, each (B, 1).
+    pub fn all(&self, ps: &ParamSet, f: &Tensor, a: &Tensor, train: bool) -> Vec<Tensor> {
+        self.heads
+            .iter()
+            .map(|h| h.forward(ps, f, Some(a), train))
+            .collect()
+    }
+
+    /// Q of the first head.
+    pub fn q1(&self, ps: &ParamSet, f: &Tensor, a: &Tensor, train: bool) -> Tensor {
+        self.heads[0].forward(ps, f, Some(a), train)
+    }
+}

@@ -1,0 +1,624 @@
+//! Agent tests: gradient routing, the TD target by hand, learning, checkpoints, determinism.
+
+use ddpg_pixels::agent::noise::AgentRng;
+use ddpg_pixels::agent::{Agent, AgentConfig, AgentError, ObsShape, UpdateParts};
+use ddpg_pixels::replay::Batch;
+use tch::{Device, Kind, Tensor};
+
+fn threads() {
+    tch::set_num_threads(1);
+}
+
+fn px(c: usize, h: usize, w: usize) -> ObsShape {
+    ObsShape::Pixels {
+        channels: c,
+        height: h,
+        width: w,
+    }
+}
+
+/// A random batch for `obs` (pixels or state).
+fn random_batch(rng: &mut AgentRng, obs: ObsShape, a: usize, n: usize) -> Batch {
+    let m = n * obs.numel();
+    let (u8s, f32s) = if obs.is_pixels() { (m, 0) } else { (0, m) };
+    Batch {
+        size: n,
+        obs_u8: (0..u8s).map(|_| rng.below(256) as u8).collect(),
+        next_obs_u8: (0..u8s).map(|_| rng.below(256) as u8).collect(),
+        obs_f32: (0..f32s).map(|_| rng.normal() as f32).collect(),
+        next_obs_f32: (0..f32s).map(|_| rng.normal() as f32).collect(),
+        action: (0..n * a)
+            .map(|_| rng.uniform_range(-1.0, 1.0) as f32)
+            .collect(),
+        reward: (0..n).map(|_| rng.uniform() as f32).collect(),
+        discount: (0..n).map(|_| 0.97f32).collect(),
+    }
+}
+
+fn small_pixel_cfg() -> AgentConfig {
+    let mut c = AgentConfig::preset("default", true).unwrap();
+    c.hidden = vec![32, 32];
+    c.trunk_dim = 16;
+    c.conv_filters = 8;
+    c
+}
+
+/// Copies of every flat buffer: group -> (online, target, m, v).
+fn snapshot(agent: &Agent) -> Vec<(String, [Tensor; 4])> {
+    agent
+        .groups()
+        .iter()
+        .map(|(n, g)| {
+            (
+                n.to_string(),
+                [
+                    g.online.data.copy(),
+                    g.target.data.copy(),
+                    g.adam.m.copy(),
+                    g.adam.v.copy(),
+                ],
+            )
+        })
+        .collect()
+}
+
+fn same(a: &Tensor, b: &Tensor) -> bool {
+    a.size() == b.size() && a.equal(b)
+}
+
+fn group<'a>(s: &'a [(String, [Tensor; 4])], name: &str) -> &'a [Tensor; 4] {
+    &s.iter().find(|(n, _)| n == name).unwrap().1
+}
+
+fn parts(critic: bool, actor: bool, targets: bool) -> UpdateParts {
+    UpdateParts {
+        critic,
+        actor,
+        targets,
+    }
+}
+
+/// Runs the three parts separately and checks which buffers each moves.
+fn check_routing(cfg: &AgentConfig, obs: ObsShape) {
+    let mut agent = Agent::new(cfg, obs, 2, Device::Cpu, 1).unwrap();
+    let mut rng = AgentRng::new(2);
+    let batch = random_batch(&mut rng, obs, 2, 8);
+    // Make online and target differ first (a few full updates), so that soft updates show.
+    for _ in 0..3 {
+        agent.update(&batch, 0).unwrap();
+    }
+    let names: Vec<String> = agent.groups().iter().map(|(n, _)| n.to_string()).collect();
+    let critic_side = ["encoder", "critic"];
+
+    // Actor loss: moves the actor (and its own encoder) only.
+    let s0 = snapshot(&agent);
+    agent
+        .update_parts(&batch, 0, parts(false, true, false), true)
+        .unwrap();
+    let s1 = snapshot(&agent);
+    for n in &names {
+        let (a, b) = (group(&s0, n), group(&s1, n));
+        let actor_side = n == "actor" || n == "actor_encoder";
+        let has_params = a[0].numel() > 0;
+        assert_eq!(
+            !same(&a[0], &b[0]),
+            actor_side && has_params,
+            "actor loss vs {n} params"
+        );
+        assert!(same(&a[1], &b[1]), "actor loss moved target {n}");
+    }
+
+    // Critic loss: moves the critic and the (critic's) encoder only.
+    agent
+        .update_parts(&batch, 0, parts(true, false, false), true)
+        .unwrap();
+    let s2 = snapshot(&agent);
+    for n in &names {
+        let (a, b) = (group(&s1, n), group(&s2, n));
+        let has_params = a[0].numel() > 0;
+        let moved = !same(&a[0], &b[0]);
+        assert_eq!(
+            moved,
+            critic_side.contains(&n.as_str()) && has_params,
+            "critic loss vs {n}"
+        );
+        assert!(same(&a[1], &b[1]), "critic loss moved target {n}");
+    }
+
+    // Soft update: targets move by exactly tau * (online - target); online untouched.
+    agent
+        .update_parts(&batch, 0, parts(false, false, true), true)
+        .unwrap();
+    let s3 = snapshot(&agent);
+    for n in &names {
+        let (a, b) = (group(&s2, n), group(&s3, n));
+        assert!(same(&a[0], &b[0]), "soft update moved online {n}");
+        if a[0].numel() > 0 {
+            let expected = &a[1] + (&a[0] - &a[1]) * cfg.tau;
+            let err = (&b[1] - &expected).abs().max().double_value(&[]);
+            assert!(err < 1e-7, "{n}: target off by {err}");
+        }
+        assert!(same(&b[1], &a[1].lerp(&a[0], cfg.tau)), "{n}: not the lerp");
+        if a[0].numel() > 0 {
+            assert!(!same(&a[1], &b[1]), "{n}: target did not move");
+        }
+    }
+}
+
+#[test]
+fn gradient_routing_pixels_shared_encoder() {
+    threads();
+    check_routing(&small_pixel_cfg(), px(9, 20, 20));
+}
+
+#[test]
+fn gradient_routing_pixels_separate_encoders_batch_norm() {
+    threads();
+    let mut c = small_pixel_cfg();
+    c.separate_encoders = true;
+    c.batch_norm = true;
+    c.twin_critics = false;
+    check_routing(&c, px(9, 20, 20));
+}
+
+#[test]
+fn gradient_routing_state() {
+    threads();
+    let mut c = AgentConfig::preset("paper", false).unwrap();
+    c.hidden = vec![16, 16];
+    check_routing(&c, ObsShape::State { dim: 5 });
+    let c = AgentConfig::preset("default", false).unwrap();
+    check_routing(&c, ObsShape::State { dim: 5 });
+}
+
+/// Dense layer by hand from exported weights.
+fn dense(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
+    x.matmul(&w.tr()) + b
+}
+
+#[test]
+fn td_target_by_hand() {
+    threads();
+    let mut c = AgentConfig::preset("default", false).unwrap();
+    c.hidden = vec![8, 6];
+    c.critic_action_layer = 1;
+    c.twin_critics = true;
+    c.target_noise = 0.0;
+    c.reward_scale = 0.1;
+    let obs = ObsShape::State { dim: 3 };
+    let mut agent = Agent::new(&c, obs, 2, Device::Cpu, 5).unwrap();
+    let mut rng = AgentRng::new(9);
+    let mut batch = random_batch(&mut rng, obs, 2, 4);
+    // Move the targets away from init so that the test does not rely on init values.
+    for _ in 0..3 {
+        agent.update(&batch, 0).unwrap();
+    }
+    let gamma3 = 0.99f32.powi(3);
+    batch.discount = vec![0.0, 1.0, gamma3, 0.5];
+    batch.reward = vec![2.0, -1.0, 0.5, 3.0];
+    let y = agent.td_target(&batch, 0).unwrap();
+
+    // Hand computation from the target weights.
+    let g = agent.groups();
+    let find = |group: &str| g.iter().find(|(n, _)| *n == group).unwrap().1;
+    let named = |group: &str| {
+        let ps = &find(group).target;
+        move |name: &str| {
+            let i = ps.entries.iter().position(|e| e.name == name).unwrap();
+            ps.views[i].shallow_clone()
+        }
+    };
+    let a = named("actor");
+    let q = named("critic");
+    let s2 = Tensor::from_slice(&batch.next_obs_f32).view([4, 3]);
+    let h = dense(&s2, &a("fc0.weight"), &a("fc0.bias")).relu();
+    let h = dense(&h, &a("fc1.weight"), &a("fc1.bias")).relu();
+    let mu = dense(&h, &a("out.weight"), &a("out.bias")).tanh();
+    let head = |p: &str| {
+        let h = dense(
+            &s2,
+            &q(&format!("{p}fc0.weight")),
+            &q(&format!("{p}fc0.bias")),
+        )
+        .relu();
+        let h = Tensor::cat(&[&h, &mu], 1); // action joins after the first layer
+        let h = dense(
+            &h,
+            &q(&format!("{p}fc1.weight")),
+            &q(&format!("{p}fc1.bias")),
+        )
+        .relu();
+        dense(
+            &h,
+            &q(&format!("{p}out.weight")),
+            &q(&format!("{p}out.bias")),
+        )
+    };
+    let qmin = head("q1.").minimum(&head("q2.")).view([-1]);
+    let qmin: Vec<f32> = Vec::try_from(&qmin).unwrap();
+    for i in 0..4 {
+        let want = 0.1 * batch.reward[i] + batch.discount[i] * qmin[i];
+        assert!((y[i] - want).abs() < 1e-5, "sample {i}: {} vs {want}", y[i]);
+    }
+    // discount 0: the target is the scaled reward exactly.
+    assert_eq!(y[0], 0.1 * 2.0);
+    // discount 1: reward + full bootstrap.
+    assert!((y[1] - (-0.1 + qmin[1])).abs() < 1e-5);
+    assert!(qmin[1].abs() > 1e-4, "bootstrap term too small to test");
+}
+
+/// 1-D point mass: state (x, goal), x <- clip(x + 0.2 a, -1, 1), reward -|x - goal|, 20 steps.
+#[test]
+fn state_agent_learns_point_mass() {
+    threads();
+    let mut c = AgentConfig::preset("default", false).unwrap();
+    c.hidden = vec![64, 64];
+    c.actor_lr = 1e-3;
+    c.critic_lr = 1e-3;
+    c.std_start = 0.5;
+    c.std_end = 0.1;
+    c.std_steps = 2000;
+    let gamma = 0.9f32;
+    let obs = ObsShape::State { dim: 2 };
+    let mut agent = Agent::new(&c, obs, 1, Device::Cpu, 11).unwrap();
+    let mut env_rng = AgentRng::new(12);
+    let mut buf: Vec<([f32; 2], f32, f32, [f32; 2])> = Vec::new();
+    let episode = 20;
+    let mut s = [0f32; 2];
+    let steps = 3000u64;
+    for t in 0..steps {
+        if t % episode == 0 {
+            s = [
+                env_rng.uniform_range(-1.0, 1.0) as f32,
+                env_rng.uniform_range(-0.5, 0.5) as f32,
+            ];
+            agent.reset_noise();
+        }
+        let a = if t < 200 {
+            agent.random_action()[0]
+        } else {
+            agent.act(None, Some(&s), true, t).unwrap()[0]
+        };
+        let x = (s[0] + 0.2 * a).clamp(-1.0, 1.0);
+        let r = -(x - s[1]).abs();
+        let s2 = [x, s[1]];
+        buf.push((s, a, r, s2));
+        s = s2;
+        if buf.len() >= 64 {
+            let n = 64;
+            let mut b = Batch {
+                size: n,
+                obs_u8: vec![],
+                next_obs_u8: vec![],
+                obs_f32: Vec::with_capacity(2 * n),
+                next_obs_f32: Vec::with_capacity(2 * n),
+                action: Vec::with_capacity(n),
+                reward: Vec::with_capacity(n),
+                discount: vec![gamma; n],
+            };
+            for _ in 0..n {
+                let (o, a, r, o2) = buf[env_rng.below(buf.len() as u64) as usize];
+                b.obs_f32.extend_from_slice(&o);
+                b.next_obs_f32.extend_from_slice(&o2);
+                b.action.push(a);
+                b.reward.push(r);
+            }
+            agent.update(&b, t).unwrap();
+        }
+    }
+    // Evaluate the deterministic policy.
+    let mut eval_rng = AgentRng::new(99);
+    let (mut dist, mut ret, mut rand_dist) = (0f32, 0f32, 0f32);
+    let n_eval = 50;
+    for _ in 0..n_eval {
+        let mut s = [
+            eval_rng.uniform_range(-1.0, 1.0) as f32,
+            eval_rng.uniform_range(-0.5, 0.5) as f32,
+        ];
+        let mut sr = s;
+        for _ in 0..episode {
+            let a = agent.act(None, Some(&s), false, steps).unwrap()[0];
+            s[0] = (s[0] + 0.2 * a).clamp(-1.0, 1.0);
+            ret += -(s[0] - s[1]).abs();
+            sr[0] = (sr[0] + 0.2 * agent.random_action()[0]).clamp(-1.0, 1.0);
+        }
+        dist += (s[0] - s[1]).abs();
+        rand_dist += (sr[0] - sr[1]).abs();
+    }
+    let (dist, ret, rand_dist) = (
+        dist / n_eval as f32,
+        ret / n_eval as f32,
+        rand_dist / n_eval as f32,
+    );
+    eprintln!("point mass: final |x - goal| {dist:.3} (random {rand_dist:.3}), return {ret:.2}");
+    assert!(
+        dist < 0.08,
+        "final distance {dist} (random policy {rand_dist})"
+    );
+    // A random policy scores about -10; a greedy one about -0.7.
+    assert!(ret > -1.5, "return {ret}");
+}
+
+/// Synthetic pixels: one bright 3x3 square on a dark noisy background; the reward is the
+/// square's horizontal position in [0, 1] (plus the action's sign, so the action matters).
+/// With discount 0 the critic must regress Q(s, a) = r from pixels.
+#[test]
+fn pixel_critic_fits_square_position() {
+    threads();
+    let (c, h, w) = (9usize, 20usize, 20usize);
+    let obs = px(c, h, w);
+    let mut cfg = small_pixel_cfg();
+    cfg.augment = false;
+    cfg.reward_scale = 1.0;
+    cfg.critic_lr = 1e-3;
+    let mut agent = Agent::new(&cfg, obs, 1, Device::Cpu, 3).unwrap();
+    let mut rng = AgentRng::new(4);
+    let make = |rng: &mut AgentRng, n: usize| {
+        let mut img = vec![0u8; n * c * h * w];
+        let mut act = Vec::with_capacity(n);
+        let mut rew = Vec::with_capacity(n);
+        for i in 0..n {
+            let (y0, x0) = (
+                rng.below((h - 3) as u64) as usize,
+                rng.below((w - 3) as u64) as usize,
+            );
+            for ch in 0..c {
+                for yy in 0..h {
+                    for xx in 0..w {
+                        let inside = (y0..y0 + 3).contains(&yy) && (x0..x0 + 3).contains(&xx);
+                        img[((i * c + ch) * h + yy) * w + xx] =
+                            if inside { 255 } else { rng.below(40) as u8 };
+                    }
+                }
+            }
+            let a = rng.uniform_range(-1.0, 1.0) as f32;
+            act.push(a);
+            rew.push(x0 as f32 / (w - 3) as f32 + 0.25 * a.signum());
+        }
+        (img, act, rew)
+    };
+    let n = 32;
+    for _ in 0..400 {
+        let (img, action, reward) = make(&mut rng, n);
+        let b = Batch {
+            size: n,
+            next_obs_u8: img.clone(),
+            obs_u8: img,
+            obs_f32: vec![],
+            next_obs_f32: vec![],
+            action,
+            reward,
+            discount: vec![0.0; n],
+        };
+        agent.update(&b, 0).unwrap();
+    }
+    let (img, action, reward) = make(&mut rng, 200);
+    let q = agent.q_values(Some(&img), None, &action, 200).unwrap();
+    let mean = reward.iter().sum::<f32>() / 200.0;
+    let var = reward.iter().map(|r| (r - mean).powi(2)).sum::<f32>() / 200.0;
+    let mse = q
+        .iter()
+        .zip(&reward)
+        .map(|(q, r)| (q - r).powi(2))
+        .sum::<f32>()
+        / 200.0;
+    eprintln!("pixel critic: held-out mse {mse:.4}, target variance {var:.4}");
+    assert!(
+        mse < 0.15 * var,
+        "critic explains too little: mse {mse} vs variance {var}"
+    );
+}
+
+fn assert_same_state(a: &Agent, b: &Agent) {
+    let (sa, sb) = (snapshot(a), snapshot(b));
+    assert_eq!(sa.len(), sb.len());
+    for ((na, ta), (nb, tb)) in sa.iter().zip(&sb) {
+        assert_eq!(na, nb);
+        for k in 0..4 {
+            assert!(same(&ta[k], &tb[k]), "{na} buffer {k} differs");
+        }
+    }
+    for ((_, ga), (_, gb)) in a.groups().iter().zip(b.groups().iter()) {
+        assert_eq!(ga.adam.step, gb.adam.step);
+        assert!(same(&ga.online.buf, &gb.online.buf) && same(&ga.target.buf, &gb.target.buf));
+    }
+    assert_eq!(a.updates(), b.updates());
+}
+
+fn roundtrip(cfg: &AgentConfig, obs: ObsShape) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("agent.safetensors");
+    let mut a = Agent::new(cfg, obs, 2, Device::Cpu, 21).unwrap();
+    let mut rng = AgentRng::new(22);
+    let batches: Vec<Batch> = (0..6).map(|_| random_batch(&mut rng, obs, 2, 8)).collect();
+    for b in &batches[..3] {
+        a.update(b, 10).unwrap();
+    }
+    let o = vec![7u8; obs.numel()];
+    let of = vec![0.3f32; obs.numel()];
+    let (ou8, of32) = if obs.is_pixels() {
+        (Some(&o[..]), None)
+    } else {
+        (None, Some(&of[..]))
+    };
+    a.act(ou8, of32, true, 5).unwrap(); // moves OU / RNG state
+    a.save(&path).unwrap();
+    let mut b = Agent::new(cfg, obs, 2, Device::Cpu, 999).unwrap();
+    b.load(&path).unwrap();
+    assert_same_state(&a, &b);
+    // RNG and noise restored: the same exploratory actions and further updates.
+    assert_eq!(
+        a.act(ou8, of32, true, 6).unwrap(),
+        b.act(ou8, of32, true, 6).unwrap()
+    );
+    assert_eq!(a.random_action(), b.random_action());
+    for bt in &batches[3..] {
+        let (sa, sb) = (a.update(bt, 20).unwrap(), b.update(bt, 20).unwrap());
+        assert_eq!(format!("{sa:?}"), format!("{sb:?}"));
+    }
+    assert_same_state(&a, &b);
+    // The policy export has the acting weights under PyTorch names.
+    let pol = dir.path().join("policy.safetensors");
+    a.save_policy_safetensors(&pol).unwrap();
+    let t = Tensor::read_safetensors(&pol).unwrap();
+    assert!(t.iter().any(|(n, _)| n == "actor.out.weight"));
+    assert!(
+        t.iter()
+            .all(|(n, _)| n.starts_with("encoder.") || n.starts_with("actor."))
+    );
+}
+
+#[test]
+fn checkpoint_roundtrip_is_bit_identical() {
+    threads();
+    roundtrip(&small_pixel_cfg(), px(9, 20, 20));
+    let mut paper = AgentConfig::preset("paper", true).unwrap();
+    paper.hidden = vec![16, 16];
+    roundtrip(&paper, px(9, 16, 16));
+    roundtrip(
+        &AgentConfig::preset("paper", false).unwrap(),
+        ObsShape::State { dim: 5 },
+    );
+}
+
+#[test]
+fn bad_checkpoints_are_errors() {
+    threads();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = small_pixel_cfg();
+    let obs = px(9, 20, 20);
+    let mut a = Agent::new(&cfg, obs, 2, Device::Cpu, 1).unwrap();
+    let before = snapshot(&a);
+    let check = |a: &mut Agent, p: &std::path::Path, what: &str| {
+        let e = a.load(p).expect_err(what);
+        assert!(matches!(e, AgentError::Checkpoint { .. }), "{what}: {e}");
+        eprintln!("{what}: {e}");
+    };
+    // Missing file, garbage, truncated, foreign safetensors, other architecture.
+    check(&mut a, &dir.path().join("nope"), "missing");
+    let garbage = dir.path().join("garbage");
+    std::fs::write(&garbage, b"definitely not a checkpoint").unwrap();
+    check(&mut a, &garbage, "garbage");
+    let good = dir.path().join("good");
+    a.save(&good).unwrap();
+    let bytes = std::fs::read(&good).unwrap();
+    let trunc = dir.path().join("trunc");
+    std::fs::write(&trunc, &bytes[..bytes.len() / 2]).unwrap();
+    check(&mut a, &trunc, "truncated");
+    let foreign = dir.path().join("foreign");
+    Tensor::write_safetensors(
+        &[("weight", Tensor::zeros([3], (Kind::Float, Device::Cpu)))],
+        &foreign,
+    )
+    .unwrap();
+    check(&mut a, &foreign, "foreign");
+    let mut other_cfg = cfg.clone();
+    other_cfg.hidden = vec![32, 16];
+    let other = Agent::new(&other_cfg, obs, 2, Device::Cpu, 1).unwrap();
+    let op = dir.path().join("other");
+    other.save(&op).unwrap();
+    check(&mut a, &op, "other architecture");
+    let state = Agent::new(
+        &AgentConfig::preset("default", false).unwrap(),
+        ObsShape::State { dim: 5 },
+        2,
+        Device::Cpu,
+        1,
+    )
+    .unwrap();
+    let sp = dir.path().join("state");
+    state.save(&sp).unwrap();
+    check(&mut a, &sp, "state checkpoint into pixel agent");
+    // Nothing was modified by the failed loads.
+    let after = snapshot(&a);
+    for ((n, x), (_, y)) in before.iter().zip(&after) {
+        for k in 0..4 {
+            assert!(same(&x[k], &y[k]), "{n} modified by a failed load");
+        }
+    }
+    // And the good file still loads.
+    a.load(&good).unwrap();
+}
+
+#[test]
+fn same_seed_same_first_100_updates() {
+    threads();
+    for (cfg, obs) in [
+        (small_pixel_cfg(), px(9, 16, 16)),
+        (
+            AgentConfig::preset("default", false).unwrap(),
+            ObsShape::State { dim: 5 },
+        ),
+    ] {
+        let mut a = Agent::new(&cfg, obs, 1, Device::Cpu, 42).unwrap();
+        let mut b = Agent::new(&cfg, obs, 1, Device::Cpu, 42).unwrap();
+        let mut c = Agent::new(&cfg, obs, 1, Device::Cpu, 43).unwrap();
+        assert!(
+            !same(&a.groups()[0].1.online.data, &c.groups()[0].1.online.data)
+                || obs == ObsShape::State { dim: 5 }
+        );
+        assert!(!same(
+            &a.groups()[1].1.online.data,
+            &c.groups()[1].1.online.data
+        ));
+        let mut rng = AgentRng::new(7);
+        for i in 0..100 {
+            let batch = random_batch(&mut rng, obs, 1, 16);
+            let (sa, sb) = (a.update(&batch, i).unwrap(), b.update(&batch, i).unwrap());
+            assert_eq!(
+                sa.critic_loss.to_bits(),
+                sb.critic_loss.to_bits(),
+                "update {i}"
+            );
+            assert_eq!(
+                sa.actor_loss.to_bits(),
+                sb.actor_loss.to_bits(),
+                "update {i}"
+            );
+            assert_eq!(sa.q_mean.to_bits(), sb.q_mean.to_bits(), "update {i}");
+            if i < 3 {
+                c.update(&batch, i).unwrap();
+            }
+        }
+        assert_same_state(&a, &b);
+    }
+}
+
+#[test]
+fn bad_inputs_are_errors_not_panics() {
+    threads();
+    let obs = px(9, 16, 16);
+    let mut a = Agent::new(&small_pixel_cfg(), obs, 2, Device::Cpu, 1).unwrap();
+    assert!(a.act(Some(&[0u8; 10]), None, false, 0).is_err());
+    assert!(a.act(None, Some(&[0.0; 5]), false, 0).is_err());
+    let mut rng = AgentRng::new(1);
+    let mut b = random_batch(&mut rng, obs, 2, 4);
+    b.action.pop();
+    assert!(matches!(a.update(&b, 0), Err(AgentError::Shape(_))));
+    let mut b = random_batch(&mut rng, obs, 2, 4);
+    b.size = 5;
+    assert!(a.update(&b, 0).is_err());
+    let mut cfg = small_pixel_cfg();
+    cfg.tau = 0.0;
+    assert!(Agent::new(&cfg, obs, 2, Device::Cpu, 1).is_err());
+    assert!(Agent::new(&small_pixel_cfg(), px(9, 2, 2), 2, Device::Cpu, 1).is_err());
+    assert!(Agent::new(&small_pixel_cfg(), obs, 0, Device::Cpu, 1).is_err());
+    // Actions are always clamped.
+    let mut s = Agent::new(
+        &AgentConfig::preset("default", false).unwrap(),
+        ObsShape::State { dim: 5 },
+        3,
+        Device::Cpu,
+        1,
+    )
+    .unwrap();
+    for step in 0..50 {
+        let act = s
+            .act(None, Some(&[100.0, -100.0, 3.0, 0.0, 1.0]), true, step)
+            .unwrap();
+        assert_eq!(act.len(), 3);
+        assert!(act.iter().all(|x| (-1.0..=1.0).contains(x)));
+        let r = s.random_action();
+        assert!(r.iter().all(|x| (-1.0..=1.0).contains(x)));
+    }
+}
