@@ -95,6 +95,8 @@ pub struct AgentConfig {
     pub trunk_dim: usize,
     /// Pixel value range inside the encoder.
     pub pixel_range: PixelRange,
+    /// Run the conv encoder in channels-last (NHWC) memory layout, which oneDNN prefers on CPU.
+    pub channels_last: bool,
     /// Final layer init: uniform in [-x, x] for weights and biases (paper: 3e-3 state, 3e-4
     /// pixels). 0 = the same fan-in uniform as the other layers (PyTorch's default).
     /// Every other layer: uniform in [-1/sqrt(fan_in), 1/sqrt(fan_in)].
@@ -210,6 +212,7 @@ impl AgentConfig {
             conv_strides: vec![2, 1, 1],
             trunk_dim: 0,
             pixel_range: PixelRange::ZeroOne,
+            channels_last: false,
             final_layer_init: if pixels { 3e-4 } else { 3e-3 },
             batch_norm: true,
             separate_encoders: true,
@@ -257,6 +260,7 @@ impl AgentConfig {
             conv_strides: vec![2, 1, 1],
             trunk_dim: 50,
             pixel_range: PixelRange::Centered,
+            channels_last: false,
             final_layer_init: 0.0,
             batch_norm: false,
             separate_encoders: false,

@@ -246,21 +246,42 @@ fn host_tensor_u8(data: &[u8], shape: &[i64], device: Device) -> Tensor {
     }
 }
 
-/// Random shift (DrQ): replicate-pad by `pad` and crop back at per-sample offsets
-/// `shifts` (B, 2) in [0, 2 pad]. Done as one gather with clamped indices (replicate padding
-/// is index clamping), on u8, on the device.
-pub fn random_shift(x: &Tensor, shifts: &Tensor, pad: i64) -> Tensor {
-    let s = x.size();
-    let (b, c, h, w) = (s[0], s[1], s[2], s[3]);
-    let dev = x.device();
-    let opt = (Kind::Int64, dev);
-    let dy = shifts.narrow(1, 0, 1).view([b, 1, 1, 1]) - pad;
-    let dx = shifts.narrow(1, 1, 1).view([b, 1, 1, 1]) - pad;
-    let rows = (Tensor::arange(h, opt).view([1, 1, h, 1]) + dy).clamp(0, h - 1);
-    let cols = (Tensor::arange(w, opt).view([1, 1, 1, w]) + dx).clamp(0, w - 1);
-    let bi = Tensor::arange(b, opt).view([b, 1, 1, 1]);
-    let ci = Tensor::arange(c, opt).view([1, c, 1, 1]);
-    x.index(&[Some(bi), Some(ci), Some(rows), Some(cols)])
+/// Random shift (DrQ) on the host: replicate-pad each image of `src` (n, c, h, w) by `pad`
+/// and crop back at offsets `shifts[i] = (sy, sx)` in [0, 2 pad]. Replicate padding is index
+/// clamping, so this is one pass of row copies, no padded intermediate. (A device-side
+/// `index` gather measured 16 ms at batch 64 on one thread; this takes about 1 ms.)
+pub fn random_shift_host(
+    src: &[u8],
+    dims: [usize; 4],
+    shifts: &[(usize, usize)],
+    pad: usize,
+) -> Vec<u8> {
+    let [n, c, h, w] = dims;
+    let mut dst = vec![0u8; src.len()];
+    let clamp = |v: isize, hi: usize| v.clamp(0, hi as isize - 1) as usize;
+    for (i, &(sy, sx)) in shifts.iter().enumerate().take(n) {
+        let (dy, dx) = (sy as isize - pad as isize, sx as isize - pad as isize);
+        for ch in 0..c {
+            let img = (i * c + ch) * h * w;
+            for y in 0..h {
+                let sr = &src[img + clamp(y as isize + dy, h) * w..][..w];
+                let dr = &mut dst[img + y * w..][..w];
+                if dx.unsigned_abs() >= w {
+                    let v = if dx < 0 { sr[0] } else { sr[w - 1] };
+                    dr.fill(v);
+                } else if dx >= 0 {
+                    let d = dx as usize;
+                    dr[..w - d].copy_from_slice(&sr[d..]);
+                    dr[w - d..].fill(sr[w - 1]);
+                } else {
+                    let d = (-dx) as usize;
+                    dr[..d].fill(sr[0]);
+                    dr[d..].copy_from_slice(&sr[..w - d]);
+                }
+            }
+        }
+    }
+    dst
 }
 
 impl Agent {
@@ -558,17 +579,33 @@ impl Agent {
         let b = n as i64;
         let a = self.action_dim as i64;
         let dev = self.device;
-        let mut obs = self.obs_tensor(Some(&batch.obs_u8), Some(&batch.obs_f32), n)?;
-        let mut next_obs =
-            self.obs_tensor(Some(&batch.next_obs_u8), Some(&batch.next_obs_f32), n)?;
-        if self.cfg.augment && self.obs.is_pixels() {
-            let hi = 2 * self.cfg.augment_pad as u64 + 1;
-            let sh: Vec<i64> = (0..4 * n).map(|_| self.rng.below(hi) as i64).collect();
-            let sh = Tensor::from_slice(&sh).view([2, b, 2]).to_device(dev);
-            let pad = self.cfg.augment_pad as i64;
-            obs = random_shift(&obs, &sh.get(0), pad);
-            next_obs = random_shift(&next_obs, &sh.get(1), pad);
-        }
+        let (obs, next_obs) = match self.obs {
+            ObsShape::Pixels {
+                channels,
+                height,
+                width,
+            } if self.cfg.augment => {
+                let hi = 2 * self.cfg.augment_pad as u64 + 1;
+                let sh: Vec<(usize, usize)> = (0..2 * n)
+                    .map(|_| (self.rng.below(hi) as usize, self.rng.below(hi) as usize))
+                    .collect();
+                let dims = [n, channels, height, width];
+                let shape = [b, channels as i64, height as i64, width as i64];
+                let pad = self.cfg.augment_pad;
+                let up = |src: &[u8], s: &[(usize, usize)]| {
+                    let v = random_shift_host(src, dims, s, pad);
+                    Tensor::from_slice(&v).view(shape).to_device(dev)
+                };
+                (
+                    up(&batch.obs_u8, &sh[..n]),
+                    up(&batch.next_obs_u8, &sh[n..]),
+                )
+            }
+            _ => (
+                self.obs_tensor(Some(&batch.obs_u8), Some(&batch.obs_f32), n)?,
+                self.obs_tensor(Some(&batch.next_obs_u8), Some(&batch.next_obs_f32), n)?,
+            ),
+        };
         // Small per-sample inputs in one upload: reward, discount, action, target noise.
         let smoothing = self.cfg.target_noise > 0.0;
         let mut small = Vec::with_capacity(n * (2 + 2 * self.action_dim));
@@ -766,5 +803,98 @@ impl Agent {
     /// safetensors loadable with `safetensors.torch.load_file`.
     pub fn save_policy_safetensors(&self, path: &Path) -> Result<(), AgentError> {
         checkpoint::save_policy(self, path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parse_device_accepts_cpu_auto_and_rejects_garbage() {
+        tch::set_num_threads(1);
+        assert_eq!(parse_device("cpu").unwrap(), Device::Cpu);
+        assert_eq!(parse_device(" CPU ").unwrap(), Device::Cpu);
+        let auto = parse_device("auto").unwrap();
+        assert_eq!(auto == Device::Cpu, !tch::Cuda::is_available());
+        assert!(matches!(parse_device("tpu"), Err(AgentError::Device(_))));
+        assert!(matches!(parse_device("cuda:x"), Err(AgentError::Device(_))));
+        if !tch::Cuda::is_available() {
+            let e = parse_device("cuda").unwrap_err().to_string();
+            assert!(e.contains("cuda:0 requested"), "{e}");
+        }
+    }
+
+    #[test]
+    fn presets_exist_serialise_and_reject_unknown_keys() {
+        for &name in preset_names() {
+            for pixels in [true, false] {
+                let c = AgentConfig::preset(name, pixels).unwrap();
+                c.validate().unwrap();
+                let text = toml::to_string(&c).unwrap();
+                let back: AgentConfig = toml::from_str(&text).unwrap();
+                assert_eq!(back, c);
+            }
+        }
+        assert!(AgentConfig::preset("nope", true).is_err());
+        let paper = AgentConfig::preset("paper", true).unwrap();
+        assert_eq!(
+            (paper.actor_lr, paper.critic_lr, paper.tau),
+            (1e-4, 1e-3, 1e-3)
+        );
+        assert_eq!(
+            (paper.batch_size, paper.reward_scale, paper.final_layer_init),
+            (16, 0.1, 3e-4)
+        );
+        let s = AgentConfig::preset("paper", false).unwrap();
+        assert_eq!(
+            (s.batch_size, s.reward_scale, s.hidden.clone()),
+            (64, 1.0, vec![400, 300])
+        );
+        assert!(toml::from_str::<AgentConfig>("tua = 0.1").is_err());
+        // Partial tables fill the rest from Default; overrides layer on a preset.
+        let partial: AgentConfig = toml::from_str("tau = 0.05").unwrap();
+        assert_eq!(partial.tau, 0.05);
+        let o = paper
+            .with_overrides(&serde_json::json!({"n_step": 3, "augment": true}))
+            .unwrap();
+        assert_eq!((o.n_step, o.augment, o.tau), (3, true, 1e-3));
+        assert!(
+            paper
+                .with_overrides(&serde_json::json!({"bogus": 1}))
+                .is_err()
+        );
+        assert!(
+            paper
+                .with_overrides(&serde_json::json!({"tau": "x"}))
+                .is_err()
+        );
+    }
+
+    #[test]
+    fn random_shift_is_replicate_pad_then_crop() {
+        tch::set_num_threads(1);
+        let (b, c, h, w, pad) = (4usize, 2usize, 6usize, 5usize, 2usize);
+        let src: Vec<u8> = (0..b * c * h * w).map(|i| (i * 7 % 251) as u8).collect();
+        let shifts = [(0usize, 4usize), (2, 2), (3, 1), (4, 0)];
+        let got = random_shift_host(&src, [b, c, h, w], &shifts, pad);
+        let x = Tensor::from_slice(&src).view([b as i64, c as i64, h as i64, w as i64]);
+        let padded = x.to_kind(Kind::Float).replication_pad2d([pad as i64; 4]);
+        let got = Tensor::from_slice(&got).view([b as i64, c as i64, h as i64, w as i64]);
+        for (i, &(dy, dx)) in shifts.iter().enumerate() {
+            let want = padded
+                .get(i as i64)
+                .narrow(1, dy as i64, h as i64)
+                .narrow(2, dx as i64, w as i64);
+            assert!(
+                got.get(i as i64).to_kind(Kind::Float).equal(&want),
+                "sample {i}"
+            );
+        }
+        // The centre shift is the identity.
+        assert!(got.get(1).equal(&x.get(1)));
+        // Shifts larger than the image replicate the edge.
+        let big = random_shift_host(&src, [b, c, h, w], &[(0, 0); 4], 9);
+        assert!(big.iter().take(h * w).all(|&v| v == src[0]));
     }
 }

@@ -78,6 +78,8 @@ pub enum Encoder {
         trunk: Option<(Lin, usize, usize)>,
         /// Pixels in [-0.5, 0.5] instead of [0, 1].
         centered: bool,
+        /// NHWC memory layout for the convs.
+        channels_last: bool,
         /// Feature width out of the encoder.
         out_dim: i64,
         /// Input shape (C, H, W).
@@ -137,6 +139,7 @@ impl Encoder {
                     strides: cfg.conv_strides.iter().map(|&s| s as i64).collect(),
                     trunk,
                     centered: cfg.pixel_range == PixelRange::Centered,
+                    channels_last: cfg.channels_last,
                     out_dim,
                     in_shape: [channels as i64, height as i64, width as i64],
                 }

@@ -1,0 +1,132 @@
+//! Milliseconds per agent update (pixels 9x64x64 at batch 64 and 256, state at batch 64) and
+//! acting latency at batch 1, with 1 and 2 libtorch threads.
+//!
+//! The `peer_*` workloads match `shared/peers/torch_update.py` (3 conv 32x3x3 stride 2,1,1,
+//! Linear 50 + LayerNorm + tanh, 200-200 MLPs with the action at the critic input; state:
+//! 400-300 MLPs with the action at the critic input; one critic, no augmentation, tau 0.01).
+//! `default_*` is the `default` preset (twin critics, random shift, target smoothing).
+//!
+//! Run: `cargo bench --bench update` (filter e.g. `-- pixel_b64`).
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use ddpg_pixels::agent::noise::AgentRng;
+use ddpg_pixels::agent::{Agent, AgentConfig, ObsShape};
+use ddpg_pixels::replay::Batch;
+use tch::Device;
+
+const PIXELS: ObsShape = ObsShape::Pixels {
+    channels: 9,
+    height: 64,
+    width: 64,
+};
+const STATE: ObsShape = ObsShape::State { dim: 5 };
+
+fn peer_cfg(pixels: bool) -> AgentConfig {
+    let mut c = AgentConfig::preset("default", pixels).unwrap();
+    c.actor_lr = 1e-4;
+    c.critic_lr = 1e-3;
+    c.twin_critics = false;
+    c.augment = false;
+    c.target_noise = 0.0;
+    c.critic_action_layer = 0;
+    c.pixel_range = ddpg_pixels::agent::PixelRange::ZeroOne;
+    c
+}
+
+fn batch(obs: ObsShape, n: usize, rng: &mut AgentRng) -> Batch {
+    let m = n * obs.numel();
+    let px = obs.is_pixels();
+    Batch {
+        size: n,
+        obs_u8: if px {
+            (0..m).map(|_| rng.below(256) as u8).collect()
+        } else {
+            vec![]
+        },
+        next_obs_u8: if px {
+            (0..m).map(|_| rng.below(256) as u8).collect()
+        } else {
+            vec![]
+        },
+        obs_f32: if px {
+            vec![]
+        } else {
+            (0..m).map(|_| rng.normal() as f32).collect()
+        },
+        next_obs_f32: if px {
+            vec![]
+        } else {
+            (0..m).map(|_| rng.normal() as f32).collect()
+        },
+        action: (0..n)
+            .map(|_| rng.uniform_range(-1.0, 1.0) as f32)
+            .collect(),
+        reward: (0..n).map(|_| rng.uniform() as f32).collect(),
+        discount: vec![0.99; n],
+    }
+}
+
+fn bench_update(c: &mut Criterion, name: &str, cfg: &AgentConfig, obs: ObsShape, n: usize) {
+    for threads in [1, 2] {
+        tch::set_num_threads(threads);
+        let mut agent = Agent::new(cfg, obs, 1, Device::Cpu, 0).unwrap();
+        let mut rng = AgentRng::new(1);
+        let b = batch(obs, n, &mut rng);
+        for _ in 0..3 {
+            agent.update(&b, 0).unwrap();
+        }
+        let mut g = c.benchmark_group("update");
+        if obs.is_pixels() {
+            g.sample_size(10).warm_up_time(Duration::from_secs(1));
+            g.measurement_time(Duration::from_secs(if n > 64 { 12 } else { 6 }));
+        } else {
+            g.sample_size(30).measurement_time(Duration::from_secs(4));
+        }
+        g.bench_function(format!("{name}_b{n}_t{threads}"), |bch| {
+            bch.iter(|| black_box(agent.update(&b, 0).unwrap()))
+        });
+        g.finish();
+    }
+}
+
+fn updates(c: &mut Criterion) {
+    let mut cl = peer_cfg(true);
+    cl.channels_last = true;
+    bench_update(c, "cl_pixel", &cl, PIXELS, 64);
+    bench_update(c, "peer_pixel", &peer_cfg(true), PIXELS, 64);
+    bench_update(c, "peer_pixel", &peer_cfg(true), PIXELS, 256);
+    bench_update(c, "peer_state", &peer_cfg(false), STATE, 64);
+    let dp = AgentConfig::preset("default", true).unwrap();
+    bench_update(c, "default_pixel", &dp, PIXELS, 64);
+    bench_update(c, "default_pixel", &dp, PIXELS, 128);
+    let ds = AgentConfig::preset("default", false).unwrap();
+    bench_update(c, "default_state", &ds, STATE, 64);
+}
+
+fn acting(c: &mut Criterion) {
+    for threads in [1, 2] {
+        tch::set_num_threads(threads);
+        let mut rng = AgentRng::new(2);
+        let cfg = AgentConfig::preset("default", true).unwrap();
+        let mut agent = Agent::new(&cfg, PIXELS, 1, Device::Cpu, 0).unwrap();
+        let obs: Vec<u8> = (0..PIXELS.numel()).map(|_| rng.below(256) as u8).collect();
+        let mut g = c.benchmark_group("act");
+        g.sample_size(50).measurement_time(Duration::from_secs(3));
+        g.bench_function(format!("pixel_b1_t{threads}"), |bch| {
+            bch.iter(|| black_box(agent.act(Some(&obs), None, true, 0).unwrap()))
+        });
+        let cfg = AgentConfig::preset("default", false).unwrap();
+        let mut agent = Agent::new(&cfg, STATE, 1, Device::Cpu, 0).unwrap();
+        let s = [0.1f32, -0.2, 0.3, 0.0, 1.0];
+        g.bench_function(format!("state_b1_t{threads}"), |bch| {
+            bch.iter(|| black_box(agent.act(None, Some(&s), true, 0).unwrap()))
+        });
+        g.finish();
+    }
+}
+
+criterion_group!(benches, updates, acting);
+criterion_main!(benches);
