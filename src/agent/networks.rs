@@ -182,9 +182,15 @@ impl Encoder {
                 strides,
                 trunk,
                 centered,
+                channels_last,
                 ..
             } => {
-                let mut h = x.to_kind(Kind::Float);
+                let mut h = if *channels_last {
+                    // NCHW view over NHWC storage; to_kind keeps the strides.
+                    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2]).to_kind(Kind::Float)
+                } else {
+                    x.to_kind(Kind::Float)
+                };
                 for (i, ((l, n), &s)) in convs.iter().zip(strides).enumerate() {
                     let (w, b) = (&ps.views[l.w], &ps.views[l.b]);
                     h = if i == 0 {
