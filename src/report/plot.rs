@@ -41,7 +41,7 @@ pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(),
             .configure_mesh()
             .x_desc("environment steps")
             .y_desc("episode return")
-            .x_label_formatter(&|x| format!("{}k", (*x / 1000.0).round()))
+            .x_label_formatter(&|x| if max_x >= 20_000.0 { format!("{:.0}k", *x / 1000.0) } else { format!("{:.0}", *x) })
             .label_style(("sans-serif", 14))
             .draw()
             .map_err(|e| e.to_string())?;
@@ -61,6 +61,9 @@ pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(),
                 .map_err(|e| e.to_string())?
                 .label(c.label.clone())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+            chart
+                .draw_series(c.points.iter().map(|p| Circle::new((p.0, p.1), 3, color.filled())))
+                .map_err(|e| e.to_string())?;
         }
         chart
             .configure_series_labels()

@@ -54,6 +54,9 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// A preset for a task and observation mode.
     pub fn preset(name: &str, task: &str, obs: ObsMode) -> Result<TrainConfig, String> {
+        if !TRAIN_PRESETS.contains(&name) {
+            return Err(format!("unknown preset '{name}'; known presets: {}", TRAIN_PRESETS.join(", ")));
+        }
         let pixels = obs == ObsMode::Pixels;
         let agent = AgentConfig::preset(name, pixels).map_err(|e| e.to_string())?;
         let base_env = EnvConfig { task: task.to_string(), obs, ..EnvConfig::default() };
