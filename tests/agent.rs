@@ -32,6 +32,7 @@ fn random_batch(rng: &mut AgentRng, obs: ObsShape, a: usize, n: usize) -> Batch 
             .collect(),
         reward: (0..n).map(|_| rng.uniform() as f32).collect(),
         discount: (0..n).map(|_| 0.97f32).collect(),
+        ids: (0..n as u64).collect(),
     }
 }
 
@@ -295,6 +296,7 @@ fn state_agent_learns_point_mass() {
                 action: Vec::with_capacity(n),
                 reward: Vec::with_capacity(n),
                 discount: vec![gamma; n],
+                ids: (0..n as u64).collect(),
             };
             for _ in 0..n {
                 let (o, a, r, o2) = buf[env_rng.below(buf.len() as u64) as usize];
@@ -389,6 +391,7 @@ fn pixel_critic_fits_square_position() {
             action,
             reward,
             discount: vec![0.0; n],
+            ids: (0..n as u64).collect(),
         };
         agent.update(&b, 0).unwrap();
     }
