@@ -26,7 +26,11 @@ fn main() {
         let extra = deps.join("extra-lib-dirs.txt");
         println!("cargo:rerun-if-changed={}", extra.display());
         if let Ok(text) = fs::read_to_string(&extra) {
-            dirs.extend(text.lines().filter(|l| !l.trim().is_empty()).map(PathBuf::from));
+            dirs.extend(
+                text.lines()
+                    .filter(|l| !l.trim().is_empty())
+                    .map(PathBuf::from),
+            );
         }
     }
 
@@ -62,7 +66,10 @@ fn main() {
             .args(["status", "--porcelain", "--untracked-files=no"])
             .output()
             .is_ok_and(|o| !o.stdout.is_empty());
-        println!("cargo:rustc-env=DDPG_PIXELS_GIT_COMMIT={c}{}", if dirty { "-dirty" } else { "" });
+        println!(
+            "cargo:rustc-env=DDPG_PIXELS_GIT_COMMIT={c}{}",
+            if dirty { "-dirty" } else { "" }
+        );
     }
     println!("cargo:rerun-if-changed=.git/HEAD");
     println!("cargo:rerun-if-changed=.git/index");

@@ -18,23 +18,47 @@ fn step_loop(env: &mut Env, a: &mut f32) {
 
 fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("env");
-    let mut state = Env::new(EnvConfig { obs: ObsMode::State, ..Default::default() }).unwrap();
+    let mut state = Env::new(EnvConfig {
+        obs: ObsMode::State,
+        ..Default::default()
+    })
+    .unwrap();
     state.reset(Some(0)).unwrap();
     let mut a = 0.5f32;
-    g.bench_function("state_physics_step", |b| b.iter(|| step_loop(&mut state, &mut a)));
+    g.bench_function("state_physics_step", |b| {
+        b.iter(|| step_loop(&mut state, &mut a))
+    });
 
     for (gl, name) in [(GlChoice::Egl, "egl"), (GlChoice::Osmesa, "osmesa")] {
-        let mut env = Env::new(EnvConfig { gl, quality: RenderQuality::Cheap, ..Default::default() }).unwrap();
+        let mut env = Env::new(EnvConfig {
+            gl,
+            quality: RenderQuality::Cheap,
+            ..Default::default()
+        })
+        .unwrap();
         env.reset(Some(0)).unwrap();
-        g.bench_function(format!("pixels64_agent_step_cheap_{name}"), |b| b.iter(|| step_loop(&mut env, &mut a)));
+        g.bench_function(format!("pixels64_agent_step_cheap_{name}"), |b| {
+            b.iter(|| step_loop(&mut env, &mut a))
+        });
     }
-    let mut env8 = Env::new(EnvConfig { action_repeat: 8, quality: RenderQuality::Cheap, ..Default::default() }).unwrap();
+    let mut env8 = Env::new(EnvConfig {
+        action_repeat: 8,
+        quality: RenderQuality::Cheap,
+        ..Default::default()
+    })
+    .unwrap();
     env8.reset(Some(0)).unwrap();
-    g.bench_function("pixels64_agent_step_repeat8_cheap", |b| b.iter(|| step_loop(&mut env8, &mut a)));
+    g.bench_function("pixels64_agent_step_repeat8_cheap", |b| {
+        b.iter(|| step_loop(&mut env8, &mut a))
+    });
 
     for (q, name) in [(RenderQuality::Cheap, "cheap"), (RenderQuality::Dmc, "dmc")] {
         for (gl, gname) in [(GlChoice::Egl, "egl"), (GlChoice::Osmesa, "osmesa")] {
-            let mut env = Env::new(EnvConfig { obs: ObsMode::State, ..Default::default() }).unwrap();
+            let mut env = Env::new(EnvConfig {
+                obs: ObsMode::State,
+                ..Default::default()
+            })
+            .unwrap();
             env.reset(Some(0)).unwrap();
             let mut r = Renderer::open(env.physics_mut(), "fixed", 64, 64, gl, q).unwrap();
             g.bench_function(format!("render64_{name}_{gname}"), |b| {

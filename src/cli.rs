@@ -11,7 +11,9 @@ use crate::report::plot::{Curve, learning_curves};
 use crate::report::read_eval_rows;
 use crate::report::video::Video;
 use crate::train::rundir::read_config_file;
-use crate::train::{Outcome, RunOptions, Summary, TrainConfig, TrainError, Trainer, run_episodes, stats_row};
+use crate::train::{
+    Outcome, RunOptions, Summary, TrainConfig, TrainError, Trainer, run_episodes, stats_row,
+};
 
 /// A command's failure: bad input (exit code 2) or a runtime failure (exit code 1).
 #[derive(Debug, thiserror::Error)]
@@ -38,10 +40,11 @@ impl From<TrainError> for CliError {
     fn from(e: TrainError) -> Self {
         match e {
             TrainError::Input(m) => CliError::Input(m),
-            TrainError::Env(crate::env::EnvError::UnknownTask { .. }) | TrainError::Env(crate::env::EnvError::BadConfig(_)) => {
+            TrainError::Env(crate::env::EnvError::UnknownTask { .. })
+            | TrainError::Env(crate::env::EnvError::BadConfig(_)) => CliError::Input(e.to_string()),
+            TrainError::Agent(crate::agent::AgentError::Config(_)) => {
                 CliError::Input(e.to_string())
             }
-            TrainError::Agent(crate::agent::AgentError::Config(_)) => CliError::Input(e.to_string()),
             other => CliError::Runtime(other.to_string()),
         }
     }
@@ -89,8 +92,12 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
         cfg.apply_smoke();
     }
     if let Some(path) = &a.config {
-        let text = std::fs::read_to_string(path).map_err(|e| CliError::Input(format!("cannot read --config {}: {e}", path.display())))?;
-        cfg = cfg.merge_file(&text).map_err(|e| CliError::Input(format!("--config {}: {e}", path.display())))?;
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            CliError::Input(format!("cannot read --config {}: {e}", path.display()))
+        })?;
+        cfg = cfg
+            .merge_file(&text)
+            .map_err(|e| CliError::Input(format!("--config {}: {e}", path.display())))?;
     }
     cfg = cfg.with_sets(&a.sets).map_err(CliError::Input)?;
     if let Some(s) = a.steps {
@@ -105,9 +112,15 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
     cfg.env.gl = GlChoice::resolve(a.gl.or(Some(cfg.env.gl)).filter(|g| *g != GlChoice::Auto))
         .map_err(|e| CliError::Input(e.to_string()))?;
     if cfg.env.task != a.task {
-        return Err(CliError::Input(format!("the config names task '{}' but the command says '{}'", cfg.env.task, a.task)));
+        return Err(CliError::Input(format!(
+            "the config names task '{}' but the command says '{}'",
+            cfg.env.task, a.task
+        )));
     }
-    if cfg.env.obs != a.obs && a.config.is_none() && a.sets.iter().all(|s| !s.starts_with("env.obs")) {
+    if cfg.env.obs != a.obs
+        && a.config.is_none()
+        && a.sets.iter().all(|s| !s.starts_with("env.obs"))
+    {
         cfg.env.obs = a.obs;
     }
     cfg.validate().map_err(CliError::Input)?;
@@ -120,7 +133,15 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
         Some(dir) => Trainer::resume(dir, a.steps, Some(&a.task), a.quiet)?,
         None => {
             let cfg = resolve_config(&a)?;
-            Trainer::new(cfg, &RunOptions { out: a.out.clone(), force: a.force, quiet: a.quiet, command: a.command.clone() })?
+            Trainer::new(
+                cfg,
+                &RunOptions {
+                    out: a.out.clone(),
+                    force: a.force,
+                    quiet: a.quiet,
+                    command: a.command.clone(),
+                },
+            )?
         }
     };
     let stop = trainer.stop_flag();
@@ -147,8 +168,12 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
             println!(
                 "done: {} env steps, final eval return {}, best {}; run directory {} (videos/, plots/learning_curve.png, metrics.csv)",
                 st.step,
-                st.last_eval.map(|v| format!("{v:.1}")).unwrap_or("-".into()),
-                st.best_eval.map(|v| format!("{v:.1}")).unwrap_or("-".into()),
+                st.last_eval
+                    .map(|v| format!("{v:.1}"))
+                    .unwrap_or("-".into()),
+                st.best_eval
+                    .map(|v| format!("{v:.1}"))
+                    .unwrap_or("-".into()),
                 trainer.dir().display()
             );
         }
@@ -161,16 +186,24 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
 pub fn locate_checkpoint(arg: &Path, which: &str) -> Result<(PathBuf, PathBuf), CliError> {
     if arg.is_dir() {
         if !arg.join("config.toml").is_file() {
-            return Err(CliError::Input(format!("{} is not a run directory (no config.toml)", arg.display())));
+            return Err(CliError::Input(format!(
+                "{} is not a run directory (no config.toml)",
+                arg.display()
+            )));
         }
         if which != "best" && which != "latest" {
-            return Err(CliError::Input(format!("--checkpoint must be best or latest, not '{which}'")));
+            return Err(CliError::Input(format!(
+                "--checkpoint must be best or latest, not '{which}'"
+            )));
         }
-        let ck = [arg.join("checkpoints").join(which), arg.join("checkpoints").join("latest")]
-            .into_iter()
-            .map(|d| d.join("agent.ckpt"))
-            .find(|p| p.is_file())
-            .ok_or_else(|| CliError::Input(format!("{} has no checkpoint", arg.display())))?;
+        let ck = [
+            arg.join("checkpoints").join(which),
+            arg.join("checkpoints").join("latest"),
+        ]
+        .into_iter()
+        .map(|d| d.join("agent.ckpt"))
+        .find(|p| p.is_file())
+        .ok_or_else(|| CliError::Input(format!("{} has no checkpoint", arg.display())))?;
         return Ok((arg.to_path_buf(), ck));
     }
     if arg.is_file() {
@@ -179,7 +212,12 @@ pub fn locate_checkpoint(arg: &Path, which: &str) -> Result<(PathBuf, PathBuf), 
             .ancestors()
             .nth(3)
             .filter(|r| r.join("config.toml").is_file())
-            .ok_or_else(|| CliError::Input(format!("{} is not inside a run directory (RUN/checkpoints/NAME/agent.ckpt)", arg.display())))?;
+            .ok_or_else(|| {
+                CliError::Input(format!(
+                    "{} is not inside a run directory (RUN/checkpoints/NAME/agent.ckpt)",
+                    arg.display()
+                ))
+            })?;
         return Ok((run.to_path_buf(), arg.to_path_buf()));
     }
     Err(CliError::Input(format!("{} does not exist", arg.display())))
@@ -188,12 +226,22 @@ pub fn locate_checkpoint(arg: &Path, which: &str) -> Result<(PathBuf, PathBuf), 
 fn load_agent(run: &Path, ck: &Path, cfg: &TrainConfig, env: &Env) -> Result<Agent, CliError> {
     let device = parse_device(&cfg.device).map_err(|e| CliError::Input(e.to_string()))?;
     let shape = match env.observation_spec() {
-        crate::env::ObservationSpec::Pixels { channels, height, width } => crate::agent::ObsShape::Pixels { channels, height, width },
+        crate::env::ObservationSpec::Pixels {
+            channels,
+            height,
+            width,
+        } => crate::agent::ObsShape::Pixels {
+            channels,
+            height,
+            width,
+        },
         crate::env::ObservationSpec::State { dim } => crate::agent::ObsShape::State { dim },
     };
     let mut agent = Agent::new(&cfg.agent, shape, env.action_spec().dim, device, cfg.seed)
         .map_err(|e| CliError::Input(format!("{}: {e}", run.display())))?;
-    agent.load(ck).map_err(|e| CliError::Input(format!("cannot load checkpoint {}: {e}", ck.display())))?;
+    agent
+        .load(ck)
+        .map_err(|e| CliError::Input(format!("cannot load checkpoint {}: {e}", ck.display())))?;
     Ok(agent)
 }
 
@@ -208,9 +256,17 @@ pub fn eval(arg: &Path, episodes: usize, video: bool, which: &str) -> Result<(),
     let mut agent = load_agent(&run, &ck, &cfg, &env)?;
     let stem = run.join("videos").join("eval_cli");
     if video {
-        std::fs::create_dir_all(run.join("videos")).map_err(|e| CliError::Runtime(e.to_string()))?;
+        std::fs::create_dir_all(run.join("videos"))
+            .map_err(|e| CliError::Runtime(e.to_string()))?;
     }
-    let returns = run_episodes(&mut env, &mut agent, episodes, video.then_some(cfg.video_size), Some(&stem), 0)?;
+    let returns = run_episodes(
+        &mut env,
+        &mut agent,
+        episodes,
+        video.then_some(cfg.video_size),
+        Some(&stem),
+        0,
+    )?;
     let row = stats_row(0, &returns, 0.0);
     println!(
         "{}: {} episodes, return {:.1} +- {:.1} (min {:.1}, max {:.1})",
@@ -228,21 +284,41 @@ pub fn eval(arg: &Path, episodes: usize, video: bool, which: &str) -> Result<(),
 }
 
 /// `ddpg-pixels record`.
-pub fn record(task: &str, policy: &str, episodes: usize, size: usize, out: &Path, gl: Option<GlChoice>, seed: u64) -> Result<(), CliError> {
+pub fn record(
+    task: &str,
+    policy: &str,
+    episodes: usize,
+    size: usize,
+    out: &Path,
+    gl: Option<GlChoice>,
+    seed: u64,
+) -> Result<(), CliError> {
     if episodes == 0 || size == 0 || size > crate::render::MAX_RENDER_SIZE {
-        return Err(CliError::Input(format!("--episodes must be >= 1 and --size in 1..={}", crate::render::MAX_RENDER_SIZE)));
+        return Err(CliError::Input(format!(
+            "--episodes must be >= 1 and --size in 1..={}",
+            crate::render::MAX_RENDER_SIZE
+        )));
     }
     crate::env::make_task(task).map_err(|e| CliError::Input(e.to_string()))?;
     let gl = GlChoice::resolve(gl).map_err(|e| CliError::Input(e.to_string()))?;
     let (mut env, mut agent) = if policy == "random" {
-        let env = Env::new(EnvConfig { task: task.into(), obs: ObsMode::State, action_repeat: 1, gl, ..Default::default() })
-            .map_err(|e| CliError::Runtime(e.to_string()))?;
+        let env = Env::new(EnvConfig {
+            task: task.into(),
+            obs: ObsMode::State,
+            action_repeat: 1,
+            gl,
+            ..Default::default()
+        })
+        .map_err(|e| CliError::Runtime(e.to_string()))?;
         (env, None)
     } else {
         let (run, ck) = locate_checkpoint(Path::new(policy), "best")?;
         let mut cfg = read_config_file(&run.join("config.toml"))?;
         if cfg.env.task != task {
-            return Err(CliError::Input(format!("{policy} was trained on '{}', not '{task}'", cfg.env.task)));
+            return Err(CliError::Input(format!(
+                "{policy} was trained on '{}', not '{task}'",
+                cfg.env.task
+            )));
         }
         if gl != GlChoice::Auto {
             cfg.env.gl = gl;
@@ -251,30 +327,66 @@ pub fn record(task: &str, policy: &str, episodes: usize, size: usize, out: &Path
         let agent = load_agent(&run, &ck, &cfg, &env)?;
         (env, Some(agent))
     };
-    std::fs::create_dir_all(out).map_err(|e| CliError::Runtime(format!("cannot create {}: {e}", out.display())))?;
+    std::fs::create_dir_all(out)
+        .map_err(|e| CliError::Runtime(format!("cannot create {}: {e}", out.display())))?;
     let camera = env.task().camera();
-    let mut viewer = crate::render::Renderer::open(env.physics_mut(), camera, size, size, gl, RenderQuality::Auto)
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
+    let mut viewer = crate::render::Renderer::open(
+        env.physics_mut(),
+        camera,
+        size,
+        size,
+        gl,
+        RenderQuality::Auto,
+    )
+    .map_err(|e| CliError::Runtime(e.to_string()))?;
     let mut rng = crate::replay::ReplayRng::new(seed);
     for k in 0..episodes {
-        let mut video = Video::new(size as u32, size as u32, 10 * env.config().action_repeat as u32);
-        let mut ts = env.reset(Some(seed + k as u64)).map_err(|e| CliError::Runtime(e.to_string()))?;
+        let mut video = Video::new(
+            size as u32,
+            size as u32,
+            10 * env.config().action_repeat as u32,
+        );
+        let mut ts = env
+            .reset(Some(seed + k as u64))
+            .map_err(|e| CliError::Runtime(e.to_string()))?;
         let mut ret = 0.0;
-        video.push(viewer.render(env.physics_mut()).map_err(|e| CliError::Runtime(e.to_string()))?);
+        video.push(
+            viewer
+                .render(env.physics_mut())
+                .map_err(|e| CliError::Runtime(e.to_string()))?,
+        );
         while !ts.last {
             let a = match agent.as_mut() {
                 Some(ag) => ag
                     .act(ts.observation.pixels(), ts.observation.state(), false, 0)
                     .map_err(|e| CliError::Runtime(e.to_string()))?,
-                None => (0..env.action_spec().dim).map(|_| rand::Rng::random_range(&mut rng, -1.0f32..1.0)).collect(),
+                None => (0..env.action_spec().dim)
+                    .map(|_| rand::Rng::random_range(&mut rng, -1.0f32..1.0))
+                    .collect(),
             };
             ts = env.step(&a).map_err(|e| CliError::Runtime(e.to_string()))?;
             ret += ts.reward;
-            video.push(viewer.render(env.physics_mut()).map_err(|e| CliError::Runtime(e.to_string()))?);
+            video.push(
+                viewer
+                    .render(env.physics_mut())
+                    .map_err(|e| CliError::Runtime(e.to_string()))?,
+            );
         }
-        let stem = out.join(format!("{task}_{}_ep{k}", if agent.is_some() { "policy" } else { "random" }));
-        let files = video.save(&stem).map_err(|e| CliError::Runtime(format!("cannot write {}: {e}", stem.display())))?;
-        println!("episode {k}: return {ret:.1}; {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "));
+        let stem = out.join(format!(
+            "{task}_{}_ep{k}",
+            if agent.is_some() { "policy" } else { "random" }
+        ));
+        let files = video
+            .save(&stem)
+            .map_err(|e| CliError::Runtime(format!("cannot write {}: {e}", stem.display())))?;
+        println!(
+            "episode {k}: return {ret:.1}; {}",
+            files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
     }
     Ok(())
 }
@@ -293,28 +405,51 @@ pub fn value_at(group: &Group, step: u64) -> Option<(f64, f64, usize)> {
     let vals: Vec<f64> = group
         .runs
         .iter()
-        .filter_map(|(_, _, rows, _)| rows.iter().rev().find(|r| r.step <= step && r.step + step / 20 >= step).map(|r| r.mean))
+        .filter_map(|(_, _, rows, _)| {
+            rows.iter()
+                .rev()
+                .find(|r| r.step <= step && r.step + step / 20 >= step)
+                .map(|r| r.mean)
+        })
         .collect();
     if vals.is_empty() {
         return None;
     }
     let n = vals.len() as f64;
     let m = vals.iter().sum::<f64>() / n;
-    Some((m, (vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt(), vals.len()))
+    Some((
+        m,
+        (vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt(),
+        vals.len(),
+    ))
 }
 
 /// `ddpg-pixels compare`.
-pub fn compare(runs: &[PathBuf], at: &[u64], anchor: Option<&Path>, out: &Path) -> Result<(), CliError> {
+pub fn compare(
+    runs: &[PathBuf],
+    at: &[u64],
+    anchor: Option<&Path>,
+    out: &Path,
+) -> Result<(), CliError> {
     let mut groups: BTreeMap<String, Group> = BTreeMap::new();
     for run in runs {
         let cfg = read_config_file(&run.join("config.toml"))?;
-        let rows = read_eval_rows(run).map_err(|e| CliError::Input(format!("{}: no metrics ({e})", run.display())))?;
-        let summary: Option<Summary> =
-            std::fs::read(run.join("summary.json")).ok().and_then(|b| serde_json::from_slice(&b).ok());
-        let label = format!("{} / {}", format!("{:?}", cfg.env.obs).to_lowercase(), cfg.preset);
+        let rows = read_eval_rows(run)
+            .map_err(|e| CliError::Input(format!("{}: no metrics ({e})", run.display())))?;
+        let summary: Option<Summary> = std::fs::read(run.join("summary.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok());
+        let label = format!(
+            "{} / {}",
+            format!("{:?}", cfg.env.obs).to_lowercase(),
+            cfg.preset
+        );
         groups
             .entry(label.clone())
-            .or_insert_with(|| Group { label, runs: vec![] })
+            .or_insert_with(|| Group {
+                label,
+                runs: vec![],
+            })
             .runs
             .push((cfg.seed, run.clone(), rows, summary));
     }
@@ -328,8 +463,15 @@ pub fn compare(runs: &[PathBuf], at: &[u64], anchor: Option<&Path>, out: &Path) 
         md.push_str("---|");
     }
     md.push_str("---|---|---|---|\n");
-    let mean = |xs: Vec<f64>| if xs.is_empty() { None } else { Some(xs.iter().sum::<f64>() / xs.len() as f64) };
-    let fmt = |v: Option<f64>, p: usize| v.map(|v| format!("{v:.p$}")).unwrap_or_else(|| "-".into());
+    let mean = |xs: Vec<f64>| {
+        if xs.is_empty() {
+            None
+        } else {
+            Some(xs.iter().sum::<f64>() / xs.len() as f64)
+        }
+    };
+    let fmt =
+        |v: Option<f64>, p: usize| v.map(|v| format!("{v:.p$}")).unwrap_or_else(|| "-".into());
     for g in groups.values() {
         md.push_str(&format!("| {} | {} |", g.label, g.runs.len()));
         for &s in at {
@@ -342,9 +484,15 @@ pub fn compare(runs: &[PathBuf], at: &[u64], anchor: Option<&Path>, out: &Path) 
         md.push_str(&format!(
             " {} | {} | {} | {} |\n",
             fmt(mean(sums.iter().map(|s| s.wall_seconds).collect()), 0),
-            fmt(mean(sums.iter().map(|s| s.env_steps_per_second).collect()), 0),
+            fmt(
+                mean(sums.iter().map(|s| s.env_steps_per_second).collect()),
+                0
+            ),
             fmt(mean(sums.iter().map(|s| s.updates_per_second).collect()), 1),
-            fmt(mean(sums.iter().map(|s| s.peak_rss_bytes as f64 / 1e9).collect()), 2),
+            fmt(
+                mean(sums.iter().map(|s| s.peak_rss_bytes as f64 / 1e9).collect()),
+                2
+            ),
         ));
     }
     let mut curves: Vec<Curve> = groups.values().map(group_curve).collect();
@@ -353,7 +501,12 @@ pub fn compare(runs: &[PathBuf], at: &[u64], anchor: Option<&Path>, out: &Path) 
     }
     std::fs::create_dir_all(out).map_err(|e| CliError::Runtime(e.to_string()))?;
     let png = out.join("compare.png");
-    learning_curves(&png, "cartpole_swingup: eval return, mean ± std over seeds", &curves).map_err(CliError::Runtime)?;
+    learning_curves(
+        &png,
+        "cartpole_swingup: eval return, mean ± std over seeds",
+        &curves,
+    )
+    .map_err(CliError::Runtime)?;
     std::fs::write(out.join("compare.md"), &md).map_err(|e| CliError::Runtime(e.to_string()))?;
     print!("{md}");
     println!("plot: {}", png.display());
@@ -361,38 +514,65 @@ pub fn compare(runs: &[PathBuf], at: &[u64], anchor: Option<&Path>, out: &Path) 
 }
 
 fn group_curve(g: &Group) -> Curve {
-    let mut steps: Vec<u64> = g.runs.iter().flat_map(|r| r.2.iter().map(|e| e.step)).collect();
+    let mut steps: Vec<u64> = g
+        .runs
+        .iter()
+        .flat_map(|r| r.2.iter().map(|e| e.step))
+        .collect();
     steps.sort_unstable();
     steps.dedup();
     let points = steps
         .into_iter()
         .filter_map(|s| {
-            let vals: Vec<f64> = g.runs.iter().filter_map(|r| r.2.iter().find(|e| e.step == s).map(|e| e.mean)).collect();
+            let vals: Vec<f64> = g
+                .runs
+                .iter()
+                .filter_map(|r| r.2.iter().find(|e| e.step == s).map(|e| e.mean))
+                .collect();
             if vals.len() < g.runs.len() {
                 return None;
             }
             let n = vals.len() as f64;
             let m = vals.iter().sum::<f64>() / n;
-            Some((s as f64, m, (vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt()))
+            Some((
+                s as f64,
+                m,
+                (vals.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt(),
+            ))
         })
         .collect();
-    Curve { label: format!("ours: {} ({} seeds)", g.label, g.runs.len()), points }
+    Curve {
+        label: format!("ours: {} ({} seeds)", g.label, g.runs.len()),
+        points,
+    }
 }
 
 /// Read a published-curve CSV (columns include agent, frame, episode_reward).
 pub fn read_anchor(path: &Path) -> Result<Vec<Curve>, CliError> {
-    let text = std::fs::read_to_string(path).map_err(|e| CliError::Input(format!("cannot read --anchor {}: {e}", path.display())))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| CliError::Input(format!("cannot read --anchor {}: {e}", path.display())))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let col = |n: &str| header.iter().position(|h| h.trim() == n);
     let (Some(ca), Some(cf), Some(cr)) = (col("agent"), col("frame"), col("episode_reward")) else {
-        return Err(CliError::Input(format!("{}: needs columns agent, frame, episode_reward", path.display())));
+        return Err(CliError::Input(format!(
+            "{}: needs columns agent, frame, episode_reward",
+            path.display()
+        )));
     };
     let mut by: BTreeMap<String, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
-        if let (Some(a), Some(fr), Some(r)) = (f.get(ca), f.get(cf).and_then(|v| v.parse::<f64>().ok()), f.get(cr).and_then(|v| v.parse::<f64>().ok())) {
-            by.entry(a.to_string()).or_default().entry(fr as u64).or_default().push(r);
+        if let (Some(a), Some(fr), Some(r)) = (
+            f.get(ca),
+            f.get(cf).and_then(|v| v.parse::<f64>().ok()),
+            f.get(cr).and_then(|v| v.parse::<f64>().ok()),
+        ) {
+            by.entry(a.to_string())
+                .or_default()
+                .entry(fr as u64)
+                .or_default()
+                .push(r);
         }
     }
     Ok(by
@@ -404,7 +584,11 @@ pub fn read_anchor(path: &Path) -> Result<Vec<Curve>, CliError> {
                 .map(|(s, v)| {
                     let n = v.len() as f64;
                     let m = v.iter().sum::<f64>() / n;
-                    (s as f64, m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt())
+                    (
+                        s as f64,
+                        m,
+                        (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt(),
+                    )
                 })
                 .collect(),
         })

@@ -41,11 +41,20 @@ pub fn report() -> (String, bool) {
     let _ = writeln!(out, "ddpg-pixels {}", env!("CARGO_PKG_VERSION"));
     match libtorch_version() {
         Some(v) => {
-            let _ = writeln!(out, "libtorch:  {v}  ({})", loaded_library_path("libtorch_cpu.so").map(|p| p.display().to_string()).unwrap_or_default());
+            let _ = writeln!(
+                out,
+                "libtorch:  {v}  ({})",
+                loaded_library_path("libtorch_cpu.so")
+                    .map(|p| p.display().to_string())
+                    .unwrap_or_default()
+            );
         }
         None => {
             ok = false;
-            let _ = writeln!(out, "libtorch:  NOT FOUND  (hint: run scripts/setup-deps, then rebuild)");
+            let _ = writeln!(
+                out,
+                "libtorch:  NOT FOUND  (hint: run scripts/setup-deps, then rebuild)"
+            );
         }
     }
     let _ = writeln!(out, "threads:   {} intra-op", tch::get_num_threads());
@@ -56,29 +65,55 @@ pub fn report() -> (String, bool) {
         if cuda {
             format!("available, {} device(s)", tch::Cuda::device_count())
         } else {
-            "not available (CPU only; for a GPU run scripts/setup-deps --cuda on a CUDA machine)".to_string()
+            "not available (CPU only; for a GPU run scripts/setup-deps --cuda on a CUDA machine)"
+                .to_string()
         }
     );
-    let _ = writeln!(out, "MuJoCo:    {}  ({})", mujoco_version(), loaded_library_path("libmujoco.so").map(|p| p.display().to_string()).unwrap_or_default());
+    let _ = writeln!(
+        out,
+        "MuJoCo:    {}  ({})",
+        mujoco_version(),
+        loaded_library_path("libmujoco.so")
+            .map(|p| p.display().to_string())
+            .unwrap_or_default()
+    );
     let mut any_gl = false;
     for (backend, res) in crate::render::probe_backends() {
         match res {
             Ok(renderer) => {
                 any_gl = true;
-                let _ = writeln!(out, "GL {:<7} ok: context opened and rendered ({renderer})", format!("{backend}:"));
+                let _ = writeln!(
+                    out,
+                    "GL {:<7} ok: context opened and rendered ({renderer})",
+                    format!("{backend}:")
+                );
             }
             Err(why) => {
-                let _ = writeln!(out, "GL {:<7} FAILED: {why}\n           hint: {}", format!("{backend}:"), backend.install_hint());
+                let _ = writeln!(
+                    out,
+                    "GL {:<7} FAILED: {why}\n           hint: {}",
+                    format!("{backend}:"),
+                    backend.install_hint()
+                );
             }
         }
     }
     if !any_gl {
         ok = false;
-        let _ = writeln!(out, "no GL back end works: pixel observations are unavailable (state runs still work)");
+        let _ = writeln!(
+            out,
+            "no GL back end works: pixel observations are unavailable (state runs still work)"
+        );
     }
     match crate::render::GlChoice::from_env() {
         Ok(c) => {
-            let _ = writeln!(out, "MUJOCO_GL: {}", std::env::var("MUJOCO_GL").map(|v| format!("{v} ({c:?})")).unwrap_or_else(|_| "unset (auto: egl, then osmesa)".into()));
+            let _ = writeln!(
+                out,
+                "MUJOCO_GL: {}",
+                std::env::var("MUJOCO_GL")
+                    .map(|v| format!("{v} ({c:?})"))
+                    .unwrap_or_else(|_| "unset (auto: egl, then osmesa)".into())
+            );
         }
         Err(e) => {
             let _ = writeln!(out, "MUJOCO_GL: {e}");

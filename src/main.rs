@@ -123,30 +123,59 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Train { task, obs, preset, steps, seed, out, force, gl, device, config, sets, resume, smoke, quiet } => {
-            cli::train(cli::TrainArgs {
-                task,
-                obs,
-                preset,
-                steps,
-                seed,
-                out,
-                force,
-                gl,
-                device,
-                config,
-                sets,
-                resume,
-                smoke,
-                quiet,
-                command: args.join(" "),
-            })
-        }
-        Command::Eval { run, episodes, video, checkpoint } => cli::eval(&run, episodes, video, &checkpoint),
-        Command::Record { task, policy, episodes, size, out, gl, seed } => {
-            cli::record(&task, &policy, episodes, size, &out, gl, seed)
-        }
-        Command::Compare { runs, at, anchor, out } => cli::compare(&runs, &at, anchor.as_deref(), &out),
+        Command::Train {
+            task,
+            obs,
+            preset,
+            steps,
+            seed,
+            out,
+            force,
+            gl,
+            device,
+            config,
+            sets,
+            resume,
+            smoke,
+            quiet,
+        } => cli::train(cli::TrainArgs {
+            task,
+            obs,
+            preset,
+            steps,
+            seed,
+            out,
+            force,
+            gl,
+            device,
+            config,
+            sets,
+            resume,
+            smoke,
+            quiet,
+            command: args.join(" "),
+        }),
+        Command::Eval {
+            run,
+            episodes,
+            video,
+            checkpoint,
+        } => cli::eval(&run, episodes, video, &checkpoint),
+        Command::Record {
+            task,
+            policy,
+            episodes,
+            size,
+            out,
+            gl,
+            seed,
+        } => cli::record(&task, &policy, episodes, size, &out, gl, seed),
+        Command::Compare {
+            runs,
+            at,
+            anchor,
+            out,
+        } => cli::compare(&runs, &at, anchor.as_deref(), &out),
         Command::Tasks => {
             for (name, _, about) in ddpg_pixels::env::TASKS {
                 println!("{name:<26} {about}");
@@ -156,7 +185,13 @@ fn main() -> ExitCode {
         Command::Doctor => {
             let (text, ok) = ddpg_pixels::doctor::report();
             print!("{text}");
-            if ok { Ok(()) } else { Err(cli::CliError::Runtime("doctor found missing pieces (see above)".into())) }
+            if ok {
+                Ok(())
+            } else {
+                Err(cli::CliError::Runtime(
+                    "doctor found missing pieces (see above)".into(),
+                ))
+            }
         }
     };
     match result {

@@ -18,7 +18,11 @@ fn run(args: &[&str]) -> Output {
 }
 
 fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
 }
 
 fn assert_exit(o: &Output, code: i32, needle: &[&str]) {
@@ -42,22 +46,51 @@ fn gif_frames(path: &Path) -> (usize, u32, u32) {
 fn check_run_dir(dir: &Path, steps: u64) {
     let cfg = read_config_file(&dir.join("config.toml")).unwrap();
     let text = std::fs::read_to_string(dir.join("config.toml")).unwrap();
-    assert!(text.contains("[meta]") && text.contains("commit"), "config.toml lacks meta");
+    assert!(
+        text.contains("[meta]") && text.contains("commit"),
+        "config.toml lacks meta"
+    );
     let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
-    assert!(csv.lines().filter(|l| l.starts_with("train,")).count() >= 1, "{csv}");
+    assert!(
+        csv.lines().filter(|l| l.starts_with("train,")).count() >= 1,
+        "{csv}"
+    );
     let evals: Vec<&str> = csv.lines().filter(|l| l.starts_with("eval,")).collect();
-    assert!(evals.iter().any(|l| l.starts_with(&format!("eval,{steps},"))), "{csv}");
+    assert!(
+        evals
+            .iter()
+            .any(|l| l.starts_with(&format!("eval,{steps},"))),
+        "{csv}"
+    );
     assert!(dir.join("metrics.jsonl").is_file());
-    assert!(std::fs::read_dir(dir.join("tb")).unwrap().count() >= 1, "no TensorBoard file");
+    assert!(
+        std::fs::read_dir(dir.join("tb")).unwrap().count() >= 1,
+        "no TensorBoard file"
+    );
     assert!(dir.join("plots/learning_curve.png").is_file());
     for ck in ["latest", "best"] {
-        assert!(dir.join("checkpoints").join(ck).join("agent.ckpt").is_file());
-        assert!(dir.join("checkpoints").join(ck).join("policy.safetensors").is_file());
+        assert!(
+            dir.join("checkpoints")
+                .join(ck)
+                .join("agent.ckpt")
+                .is_file()
+        );
+        assert!(
+            dir.join("checkpoints")
+                .join(ck)
+                .join("policy.safetensors")
+                .is_file()
+        );
     }
     // the video: one frame at reset and one per agent step, at the configured size
     let gif = dir.join("videos").join(format!("eval_{steps:08}.gif"));
     let (n, w, h) = gif_frames(&gif);
-    assert_eq!(n, 1 + 1000 / cfg.env.action_repeat, "frames in {}", gif.display());
+    assert_eq!(
+        n,
+        1 + 1000 / cfg.env.action_repeat,
+        "frames in {}",
+        gif.display()
+    );
     assert_eq!((w, h), (cfg.video_size as u32, cfg.video_size as u32));
     // the checkpoint loads and acts
     let o = run(&["eval", dir.to_str().unwrap(), "--episodes", "1"]);
@@ -69,18 +102,41 @@ fn smoke_pixels_egl_then_resume() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    let o = run(&["train", "cartpole_swingup", "--smoke", "--gl", "egl", "--out", d, "--quiet"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--smoke",
+        "--gl",
+        "egl",
+        "--out",
+        d,
+        "--quiet",
+    ]);
     assert_exit(&o, 0, &["done: 2000 env steps"]);
     check_run_dir(&dir, 2000);
     assert!(text(&o).contains("eval at step 2000"));
     // resume it once, extending the run: the step counter continues
-    let o = run(&["train", "cartpole_swingup", "--resume", d, "--steps", "2400", "--quiet"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--resume",
+        d,
+        "--steps",
+        "2400",
+        "--quiet",
+    ]);
     assert_exit(&o, 0, &["done: 2400 env steps"]);
     let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     assert!(csv.contains("eval,2400,"), "{csv}");
-    assert_eq!(csv.lines().filter(|l| l.starts_with("eval,2000,")).count(), 1, "no duplicated rows after resume");
-    let st: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("checkpoints/latest/trainer.json")).unwrap()).unwrap();
+    assert_eq!(
+        csv.lines().filter(|l| l.starts_with("eval,2000,")).count(),
+        1,
+        "no duplicated rows after resume"
+    );
+    let st: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("checkpoints/latest/trainer.json")).unwrap(),
+    )
+    .unwrap();
     assert_eq!(st["step"], 2400);
 }
 
@@ -88,9 +144,19 @@ fn smoke_pixels_egl_then_resume() {
 fn smoke_pixels_osmesa() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
-    let o = run(&["train", "cartpole_swingup", "--smoke", "--gl", "osmesa", "--out", dir.to_str().unwrap(), "--quiet"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--smoke",
+        "--gl",
+        "osmesa",
+        "--out",
+        dir.to_str().unwrap(),
+        "--quiet",
+    ]);
     assert_exit(&o, 0, &["done: 2000 env steps"]);
-    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["gl"], "osmesa");
     check_run_dir(&dir, 2000);
 }
@@ -99,10 +165,20 @@ fn smoke_pixels_osmesa() {
 fn smoke_state() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
-    let o = run(&["train", "cartpole_swingup", "--obs", "state", "--smoke", "--out", dir.to_str().unwrap(), "--quiet"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--obs",
+        "state",
+        "--smoke",
+        "--out",
+        dir.to_str().unwrap(),
+        "--quiet",
+    ]);
     assert_exit(&o, 0, &["done: 2000 env steps"]);
     check_run_dir(&dir, 2000);
-    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     assert!(summary["gl"].is_null(), "a state run rendered observations");
 }
 
@@ -112,8 +188,25 @@ fn sigint_saves_and_resume_continues() {
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
     let child = bin()
-        .args(["train", "cartpole_swingup", "--obs", "state", "--steps", "1000000", "--out", d, "--quiet"])
-        .args(["--set", "agent.batch_size=32", "--set", "agent.warmup_steps=200", "--set", "eval_every=1000000"])
+        .args([
+            "train",
+            "cartpole_swingup",
+            "--obs",
+            "state",
+            "--steps",
+            "1000000",
+            "--out",
+            d,
+            "--quiet",
+        ])
+        .args([
+            "--set",
+            "agent.batch_size=32",
+            "--set",
+            "agent.warmup_steps=200",
+            "--set",
+            "eval_every=1000000",
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -127,14 +220,31 @@ fn sigint_saves_and_resume_continues() {
     // SAFETY: sending a signal to our own child.
     unsafe { libc_kill(child.id() as i32, 2) };
     let out = child.wait_with_output().unwrap();
-    assert_exit(&out, 0, &["interrupted at env step", "Resume with: ddpg-pixels train cartpole_swingup --resume"]);
-    let st: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("checkpoints/latest/trainer.json")).unwrap()).unwrap();
+    assert_exit(
+        &out,
+        0,
+        &[
+            "interrupted at env step",
+            "Resume with: ddpg-pixels train cartpole_swingup --resume",
+        ],
+    );
+    let st: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("checkpoints/latest/trainer.json")).unwrap(),
+    )
+    .unwrap();
     let saved = st["step"].as_u64().unwrap();
     assert!(saved >= 1000 && saved % 8 == 0, "saved at {saved}");
     assert!(dir.join("checkpoints/latest/replay.bin").is_file());
     let target = saved + 400;
-    let o = run(&["train", "cartpole_swingup", "--resume", d, "--steps", &target.to_string(), "--quiet"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--resume",
+        d,
+        "--steps",
+        &target.to_string(),
+        "--quiet",
+    ]);
     assert_exit(&o, 0, &[&format!("done: {target} env steps")]);
 }
 
@@ -147,7 +257,15 @@ unsafe extern "C" {
 fn bad_inputs_exit_2_with_a_message() {
     let tmp = tempfile::tempdir().unwrap();
     let o = run(&["train", "cartpole_swingupp", "--quiet"]);
-    assert_exit(&o, 2, &["unknown task 'cartpole_swingupp'", "cartpole_swingup", "cartpole_balance_sparse"]);
+    assert_exit(
+        &o,
+        2,
+        &[
+            "unknown task 'cartpole_swingupp'",
+            "cartpole_swingup",
+            "cartpole_balance_sparse",
+        ],
+    );
     let o = run(&["train", "cartpole_swingup", "--preset", "fast"]);
     assert_exit(&o, 2, &["unknown preset 'fast'", "default, paper"]);
     let o = run(&["train", "cartpole_swingup", "--set", "agent.batchsize=3"]);
@@ -158,11 +276,21 @@ fn bad_inputs_exit_2_with_a_message() {
     assert_exit(&o, 2, &["is not key=value"]);
     let bad_toml = tmp.path().join("bad.toml");
     std::fs::write(&bad_toml, "[agent]\ntau = \"high\"\n").unwrap();
-    let o = run(&["train", "cartpole_swingup", "--config", bad_toml.to_str().unwrap()]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--config",
+        bad_toml.to_str().unwrap(),
+    ]);
     assert_exit(&o, 2, &["bad.toml"]);
     let o = run(&["train", "cartpole_swingup", "--gl", "vulkan"]);
     assert_exit(&o, 2, &["vulkan"]);
-    let o = run(&["train", "cartpole_swingup", "--resume", tmp.path().join("nope").to_str().unwrap()]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--resume",
+        tmp.path().join("nope").to_str().unwrap(),
+    ]);
     assert_exit(&o, 2, &["does not exist"]);
     let o = run(&["eval", tmp.path().join("nope").to_str().unwrap()]);
     assert_exit(&o, 2, &["does not exist"]);
@@ -173,20 +301,52 @@ fn run_dirs_are_not_overwritten_and_bad_checkpoints_are_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    let o = run(&["train", "cartpole_swingup", "--obs", "state", "--smoke", "--out", d, "--quiet", "--set", "steps=1000", "--set", "eval_every=1000"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--obs",
+        "state",
+        "--smoke",
+        "--out",
+        d,
+        "--quiet",
+        "--set",
+        "steps=1000",
+        "--set",
+        "eval_every=1000",
+    ]);
     assert_exit(&o, 0, &["done"]);
     let before = std::fs::read(dir.join("checkpoints/latest/agent.ckpt")).unwrap();
     // the same --out again: refused, nothing touched
-    let o = run(&["train", "cartpole_swingup", "--obs", "state", "--smoke", "--out", d, "--quiet"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--obs",
+        "state",
+        "--smoke",
+        "--out",
+        d,
+        "--quiet",
+    ]);
     assert_exit(&o, 2, &["already exists", "--force"]);
-    assert_eq!(std::fs::read(dir.join("checkpoints/latest/agent.ckpt")).unwrap(), before);
+    assert_eq!(
+        std::fs::read(dir.join("checkpoints/latest/agent.ckpt")).unwrap(),
+        before
+    );
     // resume under another task name
     let o = run(&["train", "cartpole_balance", "--resume", d]);
     assert_exit(&o, 2, &["is a run of task 'cartpole_swingup'"]);
     // a corrupt checkpoint: clear message, exit 2, the file left as it was
     let ck = dir.join("checkpoints/latest/agent.ckpt");
     std::fs::write(&ck, b"not a checkpoint").unwrap();
-    let o = run(&["train", "cartpole_swingup", "--resume", d, "--steps", "2000"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--resume",
+        d,
+        "--steps",
+        "2000",
+    ]);
     assert_exit(&o, 2, &["corrupt checkpoint"]);
     assert_eq!(std::fs::read(&ck).unwrap(), b"not a checkpoint");
     let o = run(&["eval", ck.to_str().unwrap()]);
@@ -196,7 +356,14 @@ fn run_dirs_are_not_overwritten_and_bad_checkpoints_are_refused() {
     let rb = dir.join("checkpoints/latest/replay.bin");
     let bytes = std::fs::read(&rb).unwrap();
     std::fs::write(&rb, &bytes[..bytes.len() / 2]).unwrap();
-    let o = run(&["train", "cartpole_swingup", "--resume", d, "--steps", "2000"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--resume",
+        d,
+        "--steps",
+        "2000",
+    ]);
     assert_exit(&o, 2, &["corrupt checkpoint"]);
 }
 
@@ -205,12 +372,28 @@ fn record_and_tasks_and_doctor() {
     let tmp = tempfile::tempdir().unwrap();
     let o = run(&["tasks"]);
     assert_exit(&o, 0, &["cartpole_swingup", "cartpole_balance_sparse"]);
-    let o = run(&["record", "cartpole_swingup", "--size", "48", "--out", tmp.path().to_str().unwrap()]);
+    let o = run(&[
+        "record",
+        "cartpole_swingup",
+        "--size",
+        "48",
+        "--out",
+        tmp.path().to_str().unwrap(),
+    ]);
     assert_exit(&o, 0, &["episode 0: return"]);
     let (n, w, h) = gif_frames(&tmp.path().join("cartpole_swingup_random_ep0.gif"));
     assert_eq!((n, w, h), (1001, 48, 48));
     let o = run(&["record", "cartpole_swingup", "--size", "0"]);
     assert_exit(&o, 2, &["--size"]);
     let o = run(&["doctor"]);
-    assert_exit(&o, 0, &["libtorch:  2.13.0", "MuJoCo:    3.17.0", "GL egl:    ok", "llvmpipe"]);
+    assert_exit(
+        &o,
+        0,
+        &[
+            "libtorch:  2.13.0",
+            "MuJoCo:    3.17.0",
+            "GL egl:    ok",
+            "llvmpipe",
+        ],
+    );
 }

@@ -5,11 +5,23 @@ use ddpg_pixels::env::{Env, EnvConfig, EnvError, ObsMode, Observation, Observati
 use ddpg_pixels::render::{GlChoice, RenderQuality};
 
 fn state_env(task: &str, repeat: usize) -> Env {
-    Env::new(EnvConfig { task: task.into(), obs: ObsMode::State, action_repeat: repeat, ..Default::default() }).unwrap()
+    Env::new(EnvConfig {
+        task: task.into(),
+        obs: ObsMode::State,
+        action_repeat: repeat,
+        ..Default::default()
+    })
+    .unwrap()
 }
 
 fn pixel_env(gl: GlChoice, size: usize) -> Env {
-    Env::new(EnvConfig { gl, image_size: size, quality: RenderQuality::Cheap, ..Default::default() }).unwrap()
+    Env::new(EnvConfig {
+        gl,
+        image_size: size,
+        quality: RenderQuality::Cheap,
+        ..Default::default()
+    })
+    .unwrap()
 }
 
 #[test]
@@ -49,7 +61,8 @@ fn env_reward_matches_physics_state() {
     env.set_state(&[0.0, 0.0], &[0.0, 0.0]).unwrap();
     assert!((env.current_reward() - 1.0).abs() < 1e-9);
     // hanging straight down
-    env.set_state(&[0.0, std::f64::consts::PI], &[0.0, 0.0]).unwrap();
+    env.set_state(&[0.0, std::f64::consts::PI], &[0.0, 0.0])
+        .unwrap();
     assert!(env.current_reward().abs() < 1e-9);
     // off-centre, tilted, spinning
     env.set_state(&[1.0, 0.5], &[0.0, 2.0]).unwrap();
@@ -101,8 +114,14 @@ fn swingup_reset_distribution() {
     let (mv, sv) = mean_std(&vels);
     // 0.01 N(0,1): mean within 4 standard errors (4 * 0.01 / sqrt(2000) = 9e-4)
     assert!(mx.abs() < 9e-4 && (sx - 0.01).abs() < 0.001, "x {mx} {sx}");
-    assert!((ma - std::f64::consts::PI).abs() < 9e-4 && (sa - 0.01).abs() < 0.001, "angle {ma} {sa}");
-    assert!(mv.abs() < 9e-4 && (sv - 0.01).abs() < 0.001, "vel {mv} {sv}");
+    assert!(
+        (ma - std::f64::consts::PI).abs() < 9e-4 && (sa - 0.01).abs() < 0.001,
+        "angle {ma} {sa}"
+    );
+    assert!(
+        mv.abs() < 9e-4 && (sv - 0.01).abs() < 0.001,
+        "vel {mv} {sv}"
+    );
 }
 
 #[test]
@@ -118,7 +137,10 @@ fn balance_reset_distribution() {
     let (mx, sx) = mean_std(&xs);
     let (_, sa) = mean_std(&angles);
     // uniform(-a, a) has std a / sqrt(3)
-    assert!(mx.abs() < 0.01 && (sx - 0.1 / 3f64.sqrt()).abs() < 0.004, "{mx} {sx}");
+    assert!(
+        mx.abs() < 0.01 && (sx - 0.1 / 3f64.sqrt()).abs() < 0.004,
+        "{mx} {sx}"
+    );
     assert!((sa - 0.034 / 3f64.sqrt()).abs() < 0.0015, "{sa}");
 }
 
@@ -157,7 +179,10 @@ fn released_pole_falls() {
     }
     // it passes through hanging (no friction to stop it), and leaves upright within 2 s
     assert!(min_cos < -0.95, "pole never fell: min cos {min_cos}");
-    assert!(first_down.is_some_and(|i| i < 200), "fell too slowly: {first_down:?}");
+    assert!(
+        first_down.is_some_and(|i| i < 200),
+        "fell too slowly: {first_down:?}"
+    );
 }
 
 #[test]
@@ -173,7 +198,11 @@ fn slider_limit_holds() {
     // where the limit force balances the motor's 10 N
     assert!(max_x > 1.8, "cart never reached the limit: {max_x}");
     assert!(max_x < 2.0, "soft limit at 1.8 broke: {max_x}");
-    assert!((env.qpos()[0] - 1.8).abs() < 0.05, "settled at {}", env.qpos()[0]);
+    assert!(
+        (env.qpos()[0] - 1.8).abs() < 0.05,
+        "settled at {}",
+        env.qpos()[0]
+    );
     assert!(env.qvel()[0].abs() < 0.05);
 }
 
@@ -192,7 +221,11 @@ fn action_repeat_sums_rewards_and_shortens_episodes() {
         }
         let ts = four.step(&a).unwrap();
         steps += 1;
-        assert!((ts.reward - sum).abs() < 1e-9, "step {steps}: {} vs {sum}", ts.reward);
+        assert!(
+            (ts.reward - sum).abs() < 1e-9,
+            "step {steps}: {} vs {sum}",
+            ts.reward
+        );
         if ts.last {
             break;
         }
@@ -211,20 +244,40 @@ fn bad_actions_are_errors_and_env_stays_usable() {
     assert!(e.to_string().contains("takes 1"), "{e}");
     let e = env.step(&[f32::NAN]).unwrap_err();
     assert!(matches!(e, EnvError::ActionNotFinite(_)) && e.to_string().contains("not finite"));
-    assert_eq!(env.qpos(), &before[..], "a rejected action must not move the physics");
+    assert_eq!(
+        env.qpos(),
+        &before[..],
+        "a rejected action must not move the physics"
+    );
     assert!(env.step(&[0.5]).is_ok());
 }
 
 #[test]
 fn unknown_task_lists_known_ones() {
-    let e = Env::new(EnvConfig { task: "cartpole_swingupp".into(), obs: ObsMode::State, ..Default::default() })
-        .err()
-        .unwrap();
+    let e = Env::new(EnvConfig {
+        task: "cartpole_swingupp".into(),
+        obs: ObsMode::State,
+        ..Default::default()
+    })
+    .err()
+    .unwrap();
     let msg = e.to_string();
-    for name in ["cartpole_swingup", "cartpole_balance", "cartpole_swingup_sparse", "cartpole_balance_sparse"] {
+    for name in [
+        "cartpole_swingup",
+        "cartpole_balance",
+        "cartpole_swingup_sparse",
+        "cartpole_balance_sparse",
+    ] {
         assert!(msg.contains(name), "{msg}");
     }
-    assert!(Env::new(EnvConfig { action_repeat: 3, obs: ObsMode::State, ..Default::default() }).is_err());
+    assert!(
+        Env::new(EnvConfig {
+            action_repeat: 3,
+            obs: ObsMode::State,
+            ..Default::default()
+        })
+        .is_err()
+    );
 }
 
 #[test]
@@ -232,7 +285,9 @@ fn same_seed_same_rewards() {
     let run = || {
         let mut env = state_env("cartpole_swingup", 2);
         env.reset(Some(42)).unwrap();
-        (0..100).map(|i| env.step(&[(i as f32 * 0.1).cos()]).unwrap().reward).collect::<Vec<_>>()
+        (0..100)
+            .map(|i| env.step(&[(i as f32 * 0.1).cos()]).unwrap().reward)
+            .collect::<Vec<_>>()
     };
     assert_eq!(run(), run());
 }
@@ -248,7 +303,14 @@ fn frame(obs: &Observation, k: usize, size: usize) -> &[u8] {
 fn pixels_show_the_cart_and_change_when_it_moves() {
     let s = 64;
     let mut env = pixel_env(GlChoice::Auto, s);
-    assert_eq!(env.observation_spec(), ObservationSpec::Pixels { channels: 9, height: 64, width: 64 });
+    assert_eq!(
+        env.observation_spec(),
+        ObservationSpec::Pixels {
+            channels: 9,
+            height: 64,
+            width: 64
+        }
+    );
     let ts = env.reset(Some(0)).unwrap();
     let f = frame(&ts.observation, 2, s).to_vec();
     let (r, g, b) = (&f[..s * s], &f[s * s..2 * s * s], &f[2 * s * s..]);
@@ -262,9 +324,13 @@ fn pixels_show_the_cart_and_change_when_it_moves() {
         .flat_map(|y| (s / 2 - 8..s / 2 + 8).map(move |x| y * s + x))
         .filter(|&i| is_cart(i))
         .count();
-    assert!(centre > 20, "cart colour not near the centre ({centre} pixels)");
+    assert!(
+        centre > 20,
+        "cart colour not near the centre ({centre} pixels)"
+    );
     // move the cart to the right: the cart pixels move right
-    env.set_state(&[1.0, std::f64::consts::PI], &[0.0, 0.0]).unwrap();
+    env.set_state(&[1.0, std::f64::consts::PI], &[0.0, 0.0])
+        .unwrap();
     let ts2 = env.step(&[0.0]).unwrap();
     let f2 = frame(&ts2.observation, 2, s);
     assert_ne!(f2, &f[..]);
@@ -276,7 +342,12 @@ fn pixels_show_the_cart_and_change_when_it_moves() {
             .collect();
         cols.iter().sum::<usize>() as f64 / cols.len().max(1) as f64
     };
-    assert!(cart_cols(f2) > cart_cols(&f) + 5.0, "{} vs {}", cart_cols(f2), cart_cols(&f));
+    assert!(
+        cart_cols(f2) > cart_cols(&f) + 5.0,
+        "{} vs {}",
+        cart_cols(f2),
+        cart_cols(&f)
+    );
 }
 
 #[test]
@@ -307,15 +378,36 @@ fn render_every_repeat_stacks_one_frame_per_repeat() {
         quality: RenderQuality::Cheap,
         ..Default::default()
     };
-    assert!(Env::new(EnvConfig { frame_stack: 3, ..cfg.clone() }).is_err());
-    let mut env = Env::new(EnvConfig { action_repeat: 5, frame_stack: 5, ..cfg.clone() }).unwrap();
-    let mut one = Env::new(EnvConfig { action_repeat: 1, frame_stack: 1, render_every_repeat: false, ..cfg }).unwrap();
+    assert!(
+        Env::new(EnvConfig {
+            frame_stack: 3,
+            ..cfg.clone()
+        })
+        .is_err()
+    );
+    let mut env = Env::new(EnvConfig {
+        action_repeat: 5,
+        frame_stack: 5,
+        ..cfg.clone()
+    })
+    .unwrap();
+    let mut one = Env::new(EnvConfig {
+        action_repeat: 1,
+        frame_stack: 1,
+        render_every_repeat: false,
+        ..cfg
+    })
+    .unwrap();
     env.reset(Some(9)).unwrap();
     one.reset(Some(9)).unwrap();
     let ts = env.step(&[1.0]).unwrap();
     for k in 0..5 {
         let single = one.step(&[1.0]).unwrap();
-        assert_eq!(frame(&ts.observation, k, s), frame(&single.observation, 0, s), "repeat {k}");
+        assert_eq!(
+            frame(&ts.observation, k, s),
+            frame(&single.observation, 0, s),
+            "repeat {k}"
+        );
     }
 }
 
@@ -326,7 +418,14 @@ fn same_seed_same_pixels() {
         env.reset(Some(11)).unwrap();
         let mut all = vec![];
         for i in 0..20 {
-            all.extend(env.step(&[(i as f32).sin()]).unwrap().observation.pixels().unwrap().to_vec());
+            all.extend(
+                env.step(&[(i as f32).sin()])
+                    .unwrap()
+                    .observation
+                    .pixels()
+                    .unwrap()
+                    .to_vec(),
+            );
         }
         all
     };
@@ -347,7 +446,12 @@ fn egl_and_osmesa_agree() {
         let fa = a.step(&act).unwrap().observation;
         let fb = b.step(&act).unwrap().observation;
         let (pa, pb) = (fa.pixels().unwrap(), fb.pixels().unwrap());
-        let mean_diff = pa.iter().zip(pb).map(|(x, y)| (*x as i32 - *y as i32).abs()).sum::<i32>() as f64 / pa.len() as f64;
+        let mean_diff = pa
+            .iter()
+            .zip(pb)
+            .map(|(x, y)| (*x as i32 - *y as i32).abs())
+            .sum::<i32>() as f64
+            / pa.len() as f64;
         assert!(mean_diff < 2.0, "step {i}: mean abs difference {mean_diff}");
     }
 }
@@ -355,7 +459,12 @@ fn egl_and_osmesa_agree() {
 #[test]
 fn state_runs_never_touch_gl() {
     // A bogus back end choice would fail if GL were opened.
-    let env = Env::new(EnvConfig { obs: ObsMode::State, gl: GlChoice::Osmesa, ..Default::default() }).unwrap();
+    let env = Env::new(EnvConfig {
+        obs: ObsMode::State,
+        gl: GlChoice::Osmesa,
+        ..Default::default()
+    })
+    .unwrap();
     assert!(env.backend().is_none());
     let maps = std::fs::read_to_string("/proc/self/maps").unwrap();
     // This test binary may have opened GL in other tests; only check that state envs report none.

@@ -187,7 +187,10 @@ impl Encoder {
             } => {
                 let mut h = if *channels_last {
                     // NCHW view over NHWC storage; to_kind keeps the strides.
-                    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2]).to_kind(Kind::Float)
+                    x.permute([0, 2, 3, 1])
+                        .contiguous()
+                        .permute([0, 3, 1, 2])
+                        .to_kind(Kind::Float)
                 } else {
                     x.to_kind(Kind::Float)
                 };

@@ -39,10 +39,16 @@ impl Cartpole {
     }
 
     /// The dense reward terms' product, as the spec defines it.
-    pub fn dense_reward(cart_position: f64, pole_cos: f64, control: f64, pole_angular_velocity: f64) -> f64 {
+    pub fn dense_reward(
+        cart_position: f64,
+        pole_cos: f64,
+        control: f64,
+        pole_angular_velocity: f64,
+    ) -> f64 {
         let upright = (pole_cos + 1.0) / 2.0;
         let centered = (1.0 + gaussian(cart_position, 2.0)) / 2.0;
-        let small_control = (4.0 + tolerance(control, 0.0, 0.0, 1.0, Sigmoid::Quadratic, 0.0)) / 5.0;
+        let small_control =
+            (4.0 + tolerance(control, 0.0, 0.0, 1.0, Sigmoid::Quadratic, 0.0)) / 5.0;
         let small_velocity = (1.0 + gaussian(pole_angular_velocity, 5.0)) / 2.0;
         upright * centered * small_control * small_velocity
     }

@@ -73,7 +73,9 @@ impl std::str::FromStr for ObsMode {
         match s {
             "pixels" => Ok(ObsMode::Pixels),
             "state" => Ok(ObsMode::State),
-            o => Err(format!("unknown observation '{o}' (expected pixels or state)")),
+            o => Err(format!(
+                "unknown observation '{o}' (expected pixels or state)"
+            )),
         }
     }
 }
@@ -214,7 +216,9 @@ impl Env {
         }
         if cfg.obs == ObsMode::Pixels {
             if cfg.frame_stack == 0 || cfg.image_size == 0 {
-                return Err(EnvError::BadConfig("frame_stack and image_size must be at least 1".into()));
+                return Err(EnvError::BadConfig(
+                    "frame_stack and image_size must be at least 1".into(),
+                ));
             }
             if cfg.render_every_repeat && cfg.frame_stack != cfg.action_repeat {
                 return Err(EnvError::BadConfig(format!(
@@ -223,7 +227,8 @@ impl Env {
                 )));
             }
         }
-        let model = MjModel::from_xml_string(task.model_xml()).map_err(|e| EnvError::Model(e.to_string()))?;
+        let model = MjModel::from_xml_string(task.model_xml())
+            .map_err(|e| EnvError::Model(e.to_string()))?;
         let mut physics = MjData::new(Box::new(model));
         physics.forward();
         let renderer = match cfg.obs {
@@ -281,7 +286,9 @@ impl Env {
                 height: self.cfg.image_size,
                 width: self.cfg.image_size,
             },
-            ObsMode::State => ObservationSpec::State { dim: self.task.state_dim() },
+            ObsMode::State => ObservationSpec::State {
+                dim: self.task.state_dim(),
+            },
         }
     }
 
@@ -307,7 +314,8 @@ impl Env {
             self.rng = StdRng::seed_from_u64(s);
         }
         self.physics.reset();
-        self.task.initialize_episode(&mut self.physics, &mut self.rng);
+        self.task
+            .initialize_episode(&mut self.physics, &mut self.rng);
         self.physics.forward();
         self.physics_steps = 0;
         self.needs_reset = false;
@@ -333,20 +341,30 @@ impl Env {
             }));
         }
         if action.len() != self.action_spec.dim {
-            return Err(EnvError::ActionShape { expected: self.action_spec.dim, got: action.len() });
+            return Err(EnvError::ActionShape {
+                expected: self.action_spec.dim,
+                got: action.len(),
+            });
         }
         if action.iter().any(|a| !a.is_finite()) {
             return Err(EnvError::ActionNotFinite(action.to_vec()));
         }
         for (i, a) in action.iter().enumerate() {
-            self.physics.ctrl_mut()[i] = a.clamp(self.action_spec.low[i], self.action_spec.high[i]) as f64;
+            self.physics.ctrl_mut()[i] =
+                a.clamp(self.action_spec.low[i], self.action_spec.high[i]) as f64;
         }
         let mut reward = 0.0;
         let frame_len = 3 * self.cfg.image_size * self.cfg.image_size;
         for k in 0..self.cfg.action_repeat {
             self.physics.step();
             self.physics_steps += 1;
-            if !self.physics.qpos().iter().chain(self.physics.qvel()).all(|v| v.is_finite()) {
+            if !self
+                .physics
+                .qpos()
+                .iter()
+                .chain(self.physics.qvel())
+                .all(|v| v.is_finite())
+            {
                 self.needs_reset = true;
                 return Err(EnvError::Diverged(self.physics_steps));
             }
@@ -377,7 +395,11 @@ impl Env {
             return &self.stack;
         }
         let n = 3 * self.cfg.image_size * self.cfg.image_size;
-        if self.stack.len() < n { &[] } else { &self.stack[self.stack.len() - n..] }
+        if self.stack.len() < n {
+            &[]
+        } else {
+            &self.stack[self.stack.len() - n..]
+        }
     }
 
     fn render_frame(&mut self) -> Result<Vec<u8>, EnvError> {
@@ -395,7 +417,13 @@ impl Env {
                 Observation::State(self.state.clone())
             }
         };
-        TimeStep { observation, reward, discount: 1.0, first, last }
+        TimeStep {
+            observation,
+            reward,
+            discount: 1.0,
+            first,
+            last,
+        }
     }
 
     /// The physics (MuJoCo data with its model), to read anything.
@@ -423,7 +451,9 @@ impl Env {
     pub fn set_state(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<(), EnvError> {
         let (nq, nv) = (self.physics.qpos().len(), self.physics.qvel().len());
         if qpos.len() != nq || qvel.len() != nv {
-            return Err(EnvError::BadConfig(format!("state needs {nq} qpos and {nv} qvel values")));
+            return Err(EnvError::BadConfig(format!(
+                "state needs {nq} qpos and {nv} qvel values"
+            )));
         }
         self.physics.qpos_mut().copy_from_slice(qpos);
         self.physics.qvel_mut().copy_from_slice(qvel);
@@ -453,8 +483,15 @@ impl Env {
 
     /// Continue from a snapshot taken of an env with the same configuration.
     pub fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
-        if snap.ctrl.len() != self.physics.ctrl().len() || (!snap.stack.is_empty() && self.renderer.is_some() && snap.stack.len() != 3 * self.cfg.frame_stack * self.cfg.image_size * self.cfg.image_size) {
-            return Err(EnvError::BadConfig("snapshot is from an env of another shape".into()));
+        if snap.ctrl.len() != self.physics.ctrl().len()
+            || (!snap.stack.is_empty()
+                && self.renderer.is_some()
+                && snap.stack.len()
+                    != 3 * self.cfg.frame_stack * self.cfg.image_size * self.cfg.image_size)
+        {
+            return Err(EnvError::BadConfig(
+                "snapshot is from an env of another shape".into(),
+            ));
         }
         self.set_state(&snap.qpos, &snap.qvel)?;
         self.physics.ctrl_mut().copy_from_slice(&snap.ctrl);

@@ -35,10 +35,26 @@ type Maker = fn() -> Box<dyn Task>;
 
 /// All registered tasks: (name, constructor, one-line description).
 pub const TASKS: &[(&str, Maker, &str)] = &[
-    ("cartpole_swingup", || Box::new(Cartpole::new(true, false)), "swing the pole up from hanging and balance it (dense reward)"),
-    ("cartpole_balance", || Box::new(Cartpole::new(false, false)), "keep the near-upright pole balanced (dense reward)"),
-    ("cartpole_swingup_sparse", || Box::new(Cartpole::new(true, true)), "swing-up, reward 1 only when upright and centred"),
-    ("cartpole_balance_sparse", || Box::new(Cartpole::new(false, true)), "balance, reward 1 only when upright and centred"),
+    (
+        "cartpole_swingup",
+        || Box::new(Cartpole::new(true, false)),
+        "swing the pole up from hanging and balance it (dense reward)",
+    ),
+    (
+        "cartpole_balance",
+        || Box::new(Cartpole::new(false, false)),
+        "keep the near-upright pole balanced (dense reward)",
+    ),
+    (
+        "cartpole_swingup_sparse",
+        || Box::new(Cartpole::new(true, true)),
+        "swing-up, reward 1 only when upright and centred",
+    ),
+    (
+        "cartpole_balance_sparse",
+        || Box::new(Cartpole::new(false, true)),
+        "balance, reward 1 only when upright and centred",
+    ),
 ];
 
 /// The registered task names.
@@ -52,5 +68,8 @@ pub fn make_task(name: &str) -> Result<Box<dyn Task>, EnvError> {
         .iter()
         .find(|t| t.0 == name)
         .map(|t| (t.1)())
-        .ok_or_else(|| EnvError::UnknownTask { name: name.to_string(), known: task_names().join(", ") })
+        .ok_or_else(|| EnvError::UnknownTask {
+            name: name.to_string(),
+            known: task_names().join(", "),
+        })
 }

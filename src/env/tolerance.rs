@@ -12,7 +12,14 @@ pub enum Sigmoid {
 
 /// Tolerance of `x` to `[lower, upper]`: 1 inside; outside, `sigmoid(d / margin)` where `d` is
 /// the distance to the nearest bound. With `margin == 0` it is an indicator of the bounds.
-pub fn tolerance(x: f64, lower: f64, upper: f64, margin: f64, sigmoid: Sigmoid, value_at_margin: f64) -> f64 {
+pub fn tolerance(
+    x: f64,
+    lower: f64,
+    upper: f64,
+    margin: f64,
+    sigmoid: Sigmoid,
+    value_at_margin: f64,
+) -> f64 {
     debug_assert!(lower <= upper && margin >= 0.0);
     let inside = (lower..=upper).contains(&x);
     if margin == 0.0 {
@@ -64,7 +71,13 @@ mod tests {
 
     #[test]
     fn bounds_indicator() {
-        assert_eq!(tolerance(0.2, -0.25, 0.25, 0.0, Sigmoid::Gaussian, 0.1), 1.0);
-        assert_eq!(tolerance(0.3, -0.25, 0.25, 0.0, Sigmoid::Gaussian, 0.1), 0.0);
+        assert_eq!(
+            tolerance(0.2, -0.25, 0.25, 0.0, Sigmoid::Gaussian, 0.1),
+            1.0
+        );
+        assert_eq!(
+            tolerance(0.3, -0.25, 0.25, 0.0, Sigmoid::Gaussian, 0.1),
+            0.0
+        );
     }
 }

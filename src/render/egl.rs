@@ -18,7 +18,12 @@ pub struct EglRenderer {
 
 impl EglRenderer {
     /// Open an EGL context and a MuJoCo rendering context for `model`.
-    pub fn new(model: &MjModel, camera_id: usize, width: usize, height: usize) -> Result<Self, String> {
+    pub fn new(
+        model: &MjModel,
+        camera_id: usize,
+        width: usize,
+        height: usize,
+    ) -> Result<Self, String> {
         let inner = MjRenderer::builder()
             .width(width as u32)
             .height(height as u32)
@@ -26,7 +31,11 @@ impl EglRenderer {
             .camera(MjvCamera::new_fixed(camera_id))
             .build(model)
             .map_err(|e| error_chain(&e))?;
-        Ok(Self { inner, width, height })
+        Ok(Self {
+            inner,
+            width,
+            height,
+        })
     }
 
     /// (width, height).

@@ -44,7 +44,9 @@ impl GlBackend {
     /// What to install when this back end cannot open a context.
     pub fn install_hint(self) -> &'static str {
         match self {
-            GlBackend::Egl => "install libegl1 libegl-mesa0 libgl1-mesa-dri (Debian) or a GPU driver with EGL",
+            GlBackend::Egl => {
+                "install libegl1 libegl-mesa0 libgl1-mesa-dri (Debian) or a GPU driver with EGL"
+            }
             GlBackend::Osmesa => "install libosmesa6 (Debian)",
         }
     }
@@ -107,7 +109,9 @@ impl FromStr for GlChoice {
             "auto" => Ok(GlChoice::Auto),
             "egl" => Ok(GlChoice::Egl),
             "osmesa" => Ok(GlChoice::Osmesa),
-            other => Err(format!("unknown GL back end '{other}' (expected auto, egl or osmesa)")),
+            other => Err(format!(
+                "unknown GL back end '{other}' (expected auto, egl or osmesa)"
+            )),
         }
     }
 }
@@ -133,7 +137,9 @@ impl FromStr for RenderQuality {
             "auto" => Ok(RenderQuality::Auto),
             "cheap" => Ok(RenderQuality::Cheap),
             "dmc" => Ok(RenderQuality::Dmc),
-            other => Err(format!("unknown render quality '{other}' (expected auto, cheap or dmc)")),
+            other => Err(format!(
+                "unknown render quality '{other}' (expected auto, cheap or dmc)"
+            )),
         }
     }
 }
@@ -151,7 +157,9 @@ pub enum RenderError {
         tried: Vec<(GlBackend, String)>,
     },
     /// A bad `MUJOCO_GL` value.
-    #[error("{source_name}='{value}' is not a GL back end (expected egl or osmesa, or unset for auto)")]
+    #[error(
+        "{source_name}='{value}' is not a GL back end (expected egl or osmesa, or unset for auto)"
+    )]
     BadChoice {
         /// The value given.
         value: String,
@@ -251,7 +259,12 @@ impl Renderer {
             .name_to_id(MjtObjBase::mjOBJ_CAMERA, camera)
             .ok_or_else(|| RenderError::NoCamera(camera.to_string()))?;
         if width == 0 || height == 0 || width > MAX_RENDER_SIZE || height > MAX_RENDER_SIZE {
-            return Err(RenderError::TooLarge { width, height, offwidth: MAX_RENDER_SIZE, offheight: MAX_RENDER_SIZE });
+            return Err(RenderError::TooLarge {
+                width,
+                height,
+                offwidth: MAX_RENDER_SIZE,
+                offheight: MAX_RENDER_SIZE,
+            });
         }
         // MuJoCo's off-screen buffer must be at least the image (or the image is silently
         // cropped to black), and a larger one costs time on a software rasteriser: size it to
@@ -268,9 +281,8 @@ impl Renderer {
                 GlBackend::Egl => {
                     EglRenderer::new(physics.model(), camera_id, width, height).map(Renderer::Egl)
                 }
-                GlBackend::Osmesa => {
-                    OsmesaRenderer::new(physics.model(), camera_id, width, height).map(Renderer::Osmesa)
-                }
+                GlBackend::Osmesa => OsmesaRenderer::new(physics.model(), camera_id, width, height)
+                    .map(Renderer::Osmesa),
             };
             match made {
                 Ok(r) => return Ok(r),
@@ -332,9 +344,11 @@ pub fn probe_backends() -> Vec<(GlBackend, Result<String, String>)> {
                 };
                 let mut r = Renderer::open(&mut physics, "c", 16, 16, choice, RenderQuality::Cheap)
                     .map_err(|e| match e {
-                        RenderError::NoBackend { tried } => {
-                            tried.into_iter().map(|(_, w)| w).collect::<Vec<_>>().join("; ")
-                        }
+                        RenderError::NoBackend { tried } => tried
+                            .into_iter()
+                            .map(|(_, w)| w)
+                            .collect::<Vec<_>>()
+                            .join("; "),
                         other => other.to_string(),
                     })?;
                 r.render(&mut physics).map_err(|e| e.to_string())?;

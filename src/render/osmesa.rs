@@ -47,8 +47,16 @@ fn api() -> Result<&'static Api, String> {
             let destroy = *lib
                 .get(b"OSMesaDestroyContext\0")
                 .map_err(|e| format!("OSMesaDestroyContext: {e}"))?;
-            let get_string = *lib.get(b"glGetString\0").map_err(|e| format!("glGetString: {e}"))?;
-            Ok(Api { _lib: lib, create, make_current, destroy, get_string })
+            let get_string = *lib
+                .get(b"glGetString\0")
+                .map_err(|e| format!("glGetString: {e}"))?;
+            Ok(Api {
+                _lib: lib,
+                create,
+                make_current,
+                destroy,
+                get_string,
+            })
         }
     })
     .as_ref()
@@ -72,7 +80,12 @@ pub struct OsmesaRenderer {
 
 impl OsmesaRenderer {
     /// Open an OSMesa context and a MuJoCo rendering context for `model`.
-    pub fn new(model: &MjModel, camera_id: usize, width: usize, height: usize) -> Result<Self, String> {
+    pub fn new(
+        model: &MjModel,
+        camera_id: usize,
+        width: usize,
+        height: usize,
+    ) -> Result<Self, String> {
         let api = api()?;
         // SAFETY: plain C calls; the context is checked for null.
         let ctx = unsafe { (api.create)(GL_RGBA, 24, 8, 0, std::ptr::null_mut()) };
@@ -82,7 +95,13 @@ impl OsmesaRenderer {
         let mut buffer = vec![0u8; width * height * 4];
         // SAFETY: buffer holds width*height RGBA bytes and outlives the context's use of it.
         let ok = unsafe {
-            (api.make_current)(ctx, buffer.as_mut_ptr().cast(), GL_UNSIGNED_BYTE, width as i32, height as i32)
+            (api.make_current)(
+                ctx,
+                buffer.as_mut_ptr().cast(),
+                GL_UNSIGNED_BYTE,
+                width as i32,
+                height as i32,
+            )
         };
         if ok == 0 {
             unsafe { (api.destroy)(ctx) };
@@ -129,7 +148,10 @@ impl OsmesaRenderer {
             )
         };
         if ok == 0 {
-            return Err(RenderError::Failed { backend: GlBackend::Osmesa, reason: "OSMesaMakeCurrent failed".into() });
+            return Err(RenderError::Failed {
+                backend: GlBackend::Osmesa,
+                reason: "OSMesaMakeCurrent failed".into(),
+            });
         }
         Ok(())
     }
@@ -138,12 +160,20 @@ impl OsmesaRenderer {
     pub fn render(&mut self, physics: &mut Physics) -> Result<&[u8], RenderError> {
         self.make_current()?;
         let context = self.context.as_ref().expect("context lives until drop");
-        self.scene.update(physics, &self.option, &MjvPerturb::default(), &mut self.camera);
+        self.scene.update(
+            physics,
+            &self.option,
+            &MjvPerturb::default(),
+            &mut self.camera,
+        );
         let vp = MjrRectangle::new(0, 0, self.width as i32, self.height as i32);
         self.scene.render(&vp, context);
         context
             .read_pixels(Some(&mut self.rgb), None, &vp)
-            .map_err(|e| RenderError::Failed { backend: GlBackend::Osmesa, reason: e.to_string() })?;
+            .map_err(|e| RenderError::Failed {
+                backend: GlBackend::Osmesa,
+                reason: e.to_string(),
+            })?;
         flip_rows(&mut self.rgb, self.width * 3);
         Ok(&self.rgb)
     }

@@ -63,11 +63,17 @@ impl MetricsWriter {
     pub fn open(dir: &Path) -> io::Result<MetricsWriter> {
         let csv_path = dir.join("metrics.csv");
         let new = !csv_path.exists();
-        let mut csv = OpenOptions::new().create(true).append(true).open(&csv_path)?;
+        let mut csv = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&csv_path)?;
         if new {
             writeln!(csv, "{CSV_HEADER}")?;
         }
-        let jsonl = OpenOptions::new().create(true).append(true).open(dir.join("metrics.jsonl"))?;
+        let jsonl = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(dir.join("metrics.jsonl"))?;
         let tb = EventWriter::create(&dir.join("tb")).ok();
         Ok(MetricsWriter { csv, jsonl, tb })
     }
@@ -77,7 +83,14 @@ impl MetricsWriter {
         writeln!(
             self.csv,
             "train,{},{},{:.3},{:.6},{:.6},{:.4},{:.1},,,,,{:.1}",
-            r.step, r.episode, r.episode_return, r.critic_loss, r.actor_loss, r.q_mean, r.fps, r.wall
+            r.step,
+            r.episode,
+            r.episode_return,
+            r.critic_loss,
+            r.actor_loss,
+            r.q_mean,
+            r.fps,
+            r.wall
         )?;
         let mut v = serde_json::to_value(r).expect("row serialises");
         v["kind"] = "train".into();
@@ -128,7 +141,9 @@ pub fn read_eval_rows(dir: &Path) -> io::Result<Vec<EvalRow>> {
     let mut rows = Vec::new();
     for line in BufReader::new(f).lines() {
         let line = line?;
-        let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else { continue };
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
+            continue;
+        };
         if v.get("kind").and_then(|k| k.as_str()) == Some("eval") {
             if let Ok(r) = serde_json::from_value::<EvalRow>(v) {
                 rows.push(r);
@@ -143,14 +158,18 @@ pub fn read_eval_rows(dir: &Path) -> io::Result<Vec<EvalRow>> {
 pub fn truncate_after(dir: &Path, step: u64) -> io::Result<()> {
     for (name, is_csv) in [("metrics.csv", true), ("metrics.jsonl", false)] {
         let path = dir.join(name);
-        let Ok(text) = std::fs::read_to_string(&path) else { continue };
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            continue;
+        };
         let kept: Vec<&str> = text
             .lines()
             .filter(|l| {
                 let s = if is_csv {
                     l.split(',').nth(1).and_then(|s| s.parse::<u64>().ok())
                 } else {
-                    serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_u64())
+                    serde_json::from_str::<serde_json::Value>(l)
+                        .ok()
+                        .and_then(|v| v["step"].as_u64())
                 };
                 s.is_none_or(|s| s <= step)
             })

@@ -26,7 +26,10 @@ fn register_font() {
 pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(), String> {
     register_font();
     let tmp = path.with_extension("tmp.png");
-    let max_x = curves.iter().flat_map(|c| c.points.iter().map(|p| p.0)).fold(1.0, f64::max);
+    let max_x = curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| p.0))
+        .fold(1.0, f64::max);
     {
         let root = BitMapBackend::new(&tmp, (900, 560)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
@@ -41,7 +44,13 @@ pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(),
             .configure_mesh()
             .x_desc("environment steps")
             .y_desc("episode return")
-            .x_label_formatter(&|x| if max_x >= 20_000.0 { format!("{:.0}k", *x / 1000.0) } else { format!("{:.0}", *x) })
+            .x_label_formatter(&|x| {
+                if max_x >= 20_000.0 {
+                    format!("{:.0}k", *x / 1000.0)
+                } else {
+                    format!("{:.0}", *x)
+                }
+            })
             .label_style(("sans-serif", 14))
             .draw()
             .map_err(|e| e.to_string())?;
@@ -54,15 +63,26 @@ pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(),
                 .chain(c.points.iter().rev().map(|p| (p.0, (p.1 - p.2).max(0.0))))
                 .collect();
             if c.points.iter().any(|p| p.2 > 0.0) {
-                chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled()))).map_err(|e| e.to_string())?;
+                chart
+                    .draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled())))
+                    .map_err(|e| e.to_string())?;
             }
             chart
-                .draw_series(LineSeries::new(c.points.iter().map(|p| (p.0, p.1)), color.stroke_width(2)))
+                .draw_series(LineSeries::new(
+                    c.points.iter().map(|p| (p.0, p.1)),
+                    color.stroke_width(2),
+                ))
                 .map_err(|e| e.to_string())?
                 .label(c.label.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                });
             chart
-                .draw_series(c.points.iter().map(|p| Circle::new((p.0, p.1), 3, color.filled())))
+                .draw_series(
+                    c.points
+                        .iter()
+                        .map(|p| Circle::new((p.0, p.1), 3, color.filled())),
+                )
                 .map_err(|e| e.to_string())?;
         }
         chart

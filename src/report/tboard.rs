@@ -16,11 +16,20 @@ impl EventWriter {
     /// Create a new event file in `dir` (created if missing).
     pub fn create(dir: &Path) -> io::Result<EventWriter> {
         std::fs::create_dir_all(dir)?;
-        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default();
         let host = std::fs::read_to_string("/etc/hostname").unwrap_or_else(|_| "localhost".into());
-        let path = dir.join(format!("events.out.tfevents.{}.{}", now.as_secs(), host.trim()));
+        let path = dir.join(format!(
+            "events.out.tfevents.{}.{}",
+            now.as_secs(),
+            host.trim()
+        ));
         let file = OpenOptions::new().create(true).append(true).open(&path)?;
-        let mut w = EventWriter { out: BufWriter::new(file), path };
+        let mut w = EventWriter {
+            out: BufWriter::new(file),
+            path,
+        };
         // The first event names the file version.
         let mut ev = Vec::new();
         put_double(&mut ev, 1, now.as_secs_f64());
@@ -43,7 +52,9 @@ impl EventWriter {
         let mut summary = Vec::new();
         put_bytes(&mut summary, 1, &val);
         let mut ev = Vec::new();
-        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default();
         put_double(&mut ev, 1, now.as_secs_f64());
         put_varint_field(&mut ev, 2, step as u64);
         put_bytes(&mut ev, 5, &summary);
@@ -99,7 +110,11 @@ pub fn crc32c(data: &[u8]) -> u32 {
     for &b in data {
         crc ^= b as u32;
         for _ in 0..8 {
-            crc = if crc & 1 != 0 { (crc >> 1) ^ 0x82F6_3B78 } else { crc >> 1 };
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0x82F6_3B78
+            } else {
+                crc >> 1
+            };
         }
     }
     !crc
@@ -132,9 +147,15 @@ mod tests {
         let mut n = 0;
         while i < bytes.len() {
             let len = u64::from_le_bytes(bytes[i..i + 8].try_into().unwrap()) as usize;
-            assert_eq!(u32::from_le_bytes(bytes[i + 8..i + 12].try_into().unwrap()), masked_crc(&bytes[i..i + 8]));
+            assert_eq!(
+                u32::from_le_bytes(bytes[i + 8..i + 12].try_into().unwrap()),
+                masked_crc(&bytes[i..i + 8])
+            );
             let data = &bytes[i + 12..i + 12 + len];
-            assert_eq!(u32::from_le_bytes(bytes[i + 12 + len..i + 16 + len].try_into().unwrap()), masked_crc(data));
+            assert_eq!(
+                u32::from_le_bytes(bytes[i + 12 + len..i + 16 + len].try_into().unwrap()),
+                masked_crc(data)
+            );
             i += 16 + len;
             n += 1;
         }

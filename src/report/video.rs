@@ -24,7 +24,12 @@ pub struct Video {
 impl Video {
     /// An empty video.
     pub fn new(width: u32, height: u32, frame_ms: u32) -> Video {
-        Video { width, height, frame_ms: frame_ms.max(10), frames: Vec::new() }
+        Video {
+            width,
+            height,
+            frame_ms: frame_ms.max(10),
+            frames: Vec::new(),
+        }
     }
 
     /// Append an RGB frame.
@@ -58,7 +63,8 @@ impl Video {
                     *px = image::Rgba([c[0], c[1], c[2], 255]);
                 }
                 let delay = Delay::from_numer_denom_ms(self.frame_ms, 1);
-                enc.encode_frame(Frame::from_parts(rgba, 0, 0, delay)).map_err(io::Error::other)?;
+                enc.encode_frame(Frame::from_parts(rgba, 0, 0, delay))
+                    .map_err(io::Error::other)?;
             }
         }
         std::fs::rename(&tmp, path)?;
@@ -70,9 +76,27 @@ impl Video {
         let tmp = path.with_extension("tmp.mp4");
         let fps = format!("{:.3}", 1000.0 / self.frame_ms as f64);
         let mut child = Command::new("ffmpeg")
-            .args(["-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s"])
+            .args([
+                "-loglevel",
+                "error",
+                "-y",
+                "-f",
+                "rawvideo",
+                "-pix_fmt",
+                "rgb24",
+                "-s",
+            ])
             .arg(format!("{}x{}", self.width, self.height))
-            .args(["-r", &fps, "-i", "-", "-pix_fmt", "yuv420p", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"])
+            .args([
+                "-r",
+                &fps,
+                "-i",
+                "-",
+                "-pix_fmt",
+                "yuv420p",
+                "-vf",
+                "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+            ])
             .arg(&tmp)
             .stdin(Stdio::piped())
             .stdout(Stdio::null())
@@ -95,5 +119,10 @@ impl Video {
 
 /// Whether `ffmpeg` runs.
 pub fn ffmpeg_available() -> bool {
-    Command::new("ffmpeg").arg("-version").stdout(Stdio::null()).stderr(Stdio::null()).status().is_ok_and(|s| s.success())
+    Command::new("ffmpeg")
+        .arg("-version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
 }

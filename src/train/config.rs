@@ -55,14 +55,28 @@ impl TrainConfig {
     /// A preset for a task and observation mode.
     pub fn preset(name: &str, task: &str, obs: ObsMode) -> Result<TrainConfig, String> {
         if !TRAIN_PRESETS.contains(&name) {
-            return Err(format!("unknown preset '{name}'; known presets: {}", TRAIN_PRESETS.join(", ")));
+            return Err(format!(
+                "unknown preset '{name}'; known presets: {}",
+                TRAIN_PRESETS.join(", ")
+            ));
         }
         let pixels = obs == ObsMode::Pixels;
         let agent = AgentConfig::preset(name, pixels).map_err(|e| e.to_string())?;
-        let base_env = EnvConfig { task: task.to_string(), obs, ..EnvConfig::default() };
+        let base_env = EnvConfig {
+            task: task.to_string(),
+            obs,
+            ..EnvConfig::default()
+        };
         let (env, steps) = match name {
             // DrQ/PlaNet use action repeat 8 on cartpole; three stacked 64x64 frames.
-            "default" => (EnvConfig { action_repeat: 8, frame_stack: 3, ..base_env }, 100_000),
+            "default" => (
+                EnvConfig {
+                    action_repeat: 8,
+                    frame_stack: 3,
+                    ..base_env
+                },
+                100_000,
+            ),
             // The DDPG paper: action repeat 3 with a render at every repeat.
             "paper" => (
                 EnvConfig {
@@ -74,7 +88,10 @@ impl TrainConfig {
                 100_000,
             ),
             other => {
-                return Err(format!("unknown preset '{other}'; known presets: {}", TRAIN_PRESETS.join(", ")));
+                return Err(format!(
+                    "unknown preset '{other}'; known presets: {}",
+                    TRAIN_PRESETS.join(", ")
+                ));
             }
         };
         Ok(TrainConfig {
@@ -122,7 +139,10 @@ impl TrainConfig {
             return Err("eval_every and eval_episodes must be at least 1".into());
         }
         if self.video_size == 0 || self.video_size > crate::render::MAX_RENDER_SIZE {
-            return Err(format!("video_size must be in 1..={}", crate::render::MAX_RENDER_SIZE));
+            return Err(format!(
+                "video_size must be in 1..={}",
+                crate::render::MAX_RENDER_SIZE
+            ));
         }
         if self.checkpoint_every == 0 || self.log_every == 0 {
             return Err("checkpoint_every and log_every must be at least 1".into());
@@ -140,12 +160,16 @@ impl TrainConfig {
 
     /// From a TOML table; unknown keys and wrong types are errors naming the key.
     pub fn from_toml(t: toml::Table) -> Result<TrainConfig, String> {
-        toml::Value::Table(t).try_into().map_err(|e: toml::de::Error| e.message().to_string())
+        toml::Value::Table(t)
+            .try_into()
+            .map_err(|e: toml::de::Error| e.message().to_string())
     }
 
     /// Deep-merge a config file's table onto this config.
     pub fn merge_file(&self, text: &str) -> Result<TrainConfig, String> {
-        let over: toml::Table = text.parse().map_err(|e: toml::de::Error| format!("not valid TOML: {}", e.message()))?;
+        let over: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| format!("not valid TOML: {}", e.message()))?;
         let mut base = self.to_toml();
         merge(&mut base, over, "")?;
         Self::from_toml(base)
@@ -156,7 +180,9 @@ impl TrainConfig {
     pub fn with_sets(&self, sets: &[String]) -> Result<TrainConfig, String> {
         let mut base = self.to_toml();
         for kv in sets {
-            let (key, raw) = kv.split_once('=').ok_or_else(|| format!("--set '{kv}' is not key=value"))?;
+            let (key, raw) = kv
+                .split_once('=')
+                .ok_or_else(|| format!("--set '{kv}' is not key=value"))?;
             set_path(&mut base, key.trim(), raw.trim())?;
         }
         Self::from_toml(base)
@@ -165,12 +191,19 @@ impl TrainConfig {
 
 fn merge(dst: &mut toml::Table, src: toml::Table, prefix: &str) -> Result<(), String> {
     for (k, v) in src {
-        let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+        let path = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
         match (dst.get_mut(&k), v) {
             (Some(toml::Value::Table(d)), toml::Value::Table(s)) => merge(d, s, &path)?,
             (Some(slot), v) => *slot = v,
             (None, _) => {
-                return Err(format!("unknown key '{path}'; valid keys here: {}", keys(dst)));
+                return Err(format!(
+                    "unknown key '{path}'; valid keys here: {}",
+                    keys(dst)
+                ));
             }
         }
     }
@@ -188,7 +221,11 @@ fn set_path(root: &mut toml::Table, key: &str, raw: &str) -> Result<(), String> 
         let here = parts[..i].join(".");
         let valid = keys(table);
         let Some(slot) = table.get_mut(*part) else {
-            let at = if here.is_empty() { String::new() } else { format!(" under '{here}'") };
+            let at = if here.is_empty() {
+                String::new()
+            } else {
+                format!(" under '{here}'")
+            };
             return Err(format!("unknown key '{key}'{at}; valid keys: {valid}"));
         };
         if i + 1 == parts.len() {
@@ -197,7 +234,12 @@ fn set_path(root: &mut toml::Table, key: &str, raw: &str) -> Result<(), String> 
         }
         match slot {
             toml::Value::Table(t) => table = t,
-            _ => return Err(format!("'{}' is a value, not a table", parts[..=i].join("."))),
+            _ => {
+                return Err(format!(
+                    "'{}' is a value, not a table",
+                    parts[..=i].join(".")
+                ));
+            }
         }
     }
     Err(format!("empty key in --set {key}={raw}"))
@@ -206,12 +248,24 @@ fn set_path(root: &mut toml::Table, key: &str, raw: &str) -> Result<(), String> 
 fn parse_like(current: &toml::Value, raw: &str) -> Result<toml::Value, String> {
     use toml::Value as V;
     Ok(match current {
-        V::Integer(_) => V::Integer(raw.replace('_', "").parse().map_err(|_| format!("expected an integer, got '{raw}'"))?),
-        V::Float(_) => V::Float(raw.parse().map_err(|_| format!("expected a number, got '{raw}'"))?),
-        V::Boolean(_) => V::Boolean(raw.parse().map_err(|_| format!("expected true or false, got '{raw}'"))?),
+        V::Integer(_) => V::Integer(
+            raw.replace('_', "")
+                .parse()
+                .map_err(|_| format!("expected an integer, got '{raw}'"))?,
+        ),
+        V::Float(_) => V::Float(
+            raw.parse()
+                .map_err(|_| format!("expected a number, got '{raw}'"))?,
+        ),
+        V::Boolean(_) => V::Boolean(
+            raw.parse()
+                .map_err(|_| format!("expected true or false, got '{raw}'"))?,
+        ),
         V::String(_) => V::String(raw.trim_matches('"').to_string()),
         V::Array(_) => {
-            let t: toml::Table = format!("v = {raw}").parse().map_err(|_| format!("expected an array like [1, 2], got '{raw}'"))?;
+            let t: toml::Table = format!("v = {raw}")
+                .parse()
+                .map_err(|_| format!("expected an array like [1, 2], got '{raw}'"))?;
             t["v"].clone()
         }
         V::Table(_) => return Err("is a table: set one of its keys".into()),
@@ -227,7 +281,13 @@ mod tests {
     fn presets_resolve_and_sets_apply() {
         let c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::Pixels).unwrap();
         assert_eq!(c.env.action_repeat, 8);
-        let c2 = c.with_sets(&["agent.batch_size=64".into(), "steps=5000".into(), "env.gl=osmesa".into()]).unwrap();
+        let c2 = c
+            .with_sets(&[
+                "agent.batch_size=64".into(),
+                "steps=5000".into(),
+                "env.gl=osmesa".into(),
+            ])
+            .unwrap();
         assert_eq!(c2.agent.batch_size, 64);
         assert_eq!(c2.steps, 5000);
         assert_eq!(c2.env.gl, crate::render::GlChoice::Osmesa);
@@ -239,7 +299,11 @@ mod tests {
         assert!(e.contains("vulkan") || e.contains("variant"), "{e}");
         let p = TrainConfig::preset("paper", "cartpole_swingup", ObsMode::Pixels).unwrap();
         assert!(p.env.render_every_repeat && p.env.action_repeat == 3 && p.agent.batch_size == 16);
-        assert!(TrainConfig::preset("fast", "cartpole_swingup", ObsMode::Pixels).unwrap_err().contains("default, paper"));
+        assert!(
+            TrainConfig::preset("fast", "cartpole_swingup", ObsMode::Pixels)
+                .unwrap_err()
+                .contains("default, paper")
+        );
     }
 
     #[test]
@@ -249,6 +313,10 @@ mod tests {
         assert_eq!(c.merge_file(&text).unwrap(), c);
         let m = c.merge_file("steps = 7\n[agent]\ntau = 0.5\n").unwrap();
         assert_eq!((m.steps, m.agent.tau), (7, 0.5));
-        assert!(c.merge_file("[agent]\ntaux = 0.5\n").unwrap_err().contains("agent.taux"));
+        assert!(
+            c.merge_file("[agent]\ntaux = 0.5\n")
+                .unwrap_err()
+                .contains("agent.taux")
+        );
     }
 }

@@ -39,7 +39,9 @@ pub enum TrainError {
         source: std::io::Error,
     },
     /// Training diverged.
-    #[error("stopped: {what} became {value} at env step {step}; the last good checkpoint is {checkpoint}")]
+    #[error(
+        "stopped: {what} became {value} at env step {step}; the last good checkpoint is {checkpoint}"
+    )]
     Diverged {
         /// Which number.
         what: &'static str,
@@ -63,7 +65,10 @@ pub enum TrainError {
 
 impl TrainError {
     pub(crate) fn io(path: &Path, source: std::io::Error) -> TrainError {
-        TrainError::Io { path: path.to_path_buf(), source }
+        TrainError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 }
 
@@ -131,19 +136,44 @@ pub fn eval_seed(k: usize) -> u64 {
 
 fn obs_shape(spec: ObservationSpec) -> ObsShape {
     match spec {
-        ObservationSpec::Pixels { channels, height, width } => ObsShape::Pixels { channels, height, width },
+        ObservationSpec::Pixels {
+            channels,
+            height,
+            width,
+        } => ObsShape::Pixels {
+            channels,
+            height,
+            width,
+        },
         ObservationSpec::State { dim } => ObsShape::State { dim },
     }
 }
 
 /// The replay configuration for an env and agent config.
-pub fn replay_config(env: &EnvConfig, spec: ObservationSpec, action_dim: usize, agent: &crate::agent::AgentConfig) -> ReplayConfig {
+pub fn replay_config(
+    env: &EnvConfig,
+    spec: ObservationSpec,
+    action_dim: usize,
+    agent: &crate::agent::AgentConfig,
+) -> ReplayConfig {
     let (obs, frame_stack) = match spec {
         // With a render at every repeat the whole stack is new each step: store it as one frame.
-        ObservationSpec::Pixels { height, width, .. } if env.render_every_repeat => {
-            (ObsKind::Pixels { channels: 3 * env.frame_stack, height, width }, 1)
-        }
-        ObservationSpec::Pixels { height, width, .. } => (ObsKind::Pixels { channels: 3, height, width }, env.frame_stack),
+        ObservationSpec::Pixels { height, width, .. } if env.render_every_repeat => (
+            ObsKind::Pixels {
+                channels: 3 * env.frame_stack,
+                height,
+                width,
+            },
+            1,
+        ),
+        ObservationSpec::Pixels { height, width, .. } => (
+            ObsKind::Pixels {
+                channels: 3,
+                height,
+                width,
+            },
+            env.frame_stack,
+        ),
         ObservationSpec::State { dim } => (ObsKind::State { dim }, 1),
     };
     ReplayConfig {
@@ -188,7 +218,10 @@ impl Trainer {
     /// Start a new run.
     pub fn new(cfg: TrainConfig, opts: &RunOptions) -> Result<Trainer, TrainError> {
         cfg.validate().map_err(TrainError::Input)?;
-        let path = opts.out.clone().unwrap_or_else(|| RunDir::default_path(&cfg));
+        let path = opts
+            .out
+            .clone()
+            .unwrap_or_else(|| RunDir::default_path(&cfg));
         let dir = RunDir::create(&path, opts.force)?;
         dir.write_config(&cfg, &Meta::now(&opts.command))?;
         let mut t = Self::build(cfg, dir, opts.quiet, LoopState::default())?;
@@ -198,9 +231,17 @@ impl Trainer {
 
     /// Continue a stopped run from its latest checkpoint. `steps`, if given, replaces the
     /// configured total (to extend a run).
-    pub fn resume(path: &Path, steps: Option<u64>, task: Option<&str>, quiet: bool) -> Result<Trainer, TrainError> {
+    pub fn resume(
+        path: &Path,
+        steps: Option<u64>,
+        task: Option<&str>,
+        quiet: bool,
+    ) -> Result<Trainer, TrainError> {
         if !path.is_dir() {
-            return Err(TrainError::Input(format!("resume directory {} does not exist", path.display())));
+            return Err(TrainError::Input(format!(
+                "resume directory {} does not exist",
+                path.display()
+            )));
         }
         let dir = RunDir::open(path)?;
         let mut cfg = dir.read_config()?;
@@ -217,12 +258,21 @@ impl Trainer {
             cfg.steps = s;
         }
         let ck = dir.latest().ok_or_else(|| {
-            TrainError::Input(format!("{} has no checkpoint to resume from (checkpoints/latest is missing)", path.display()))
+            TrainError::Input(format!(
+                "{} has no checkpoint to resume from (checkpoints/latest is missing)",
+                path.display()
+            ))
         })?;
         let st: LoopState = serde_json::from_slice(
-            &std::fs::read(ck.join("trainer.json")).map_err(|e| TrainError::io(&ck.join("trainer.json"), e))?,
+            &std::fs::read(ck.join("trainer.json"))
+                .map_err(|e| TrainError::io(&ck.join("trainer.json"), e))?,
         )
-        .map_err(|e| TrainError::Input(format!("corrupt checkpoint {}: trainer.json: {e}", ck.display())))?;
+        .map_err(|e| {
+            TrainError::Input(format!(
+                "corrupt checkpoint {}: trainer.json: {e}",
+                ck.display()
+            ))
+        })?;
         metrics::truncate_after(&dir.path, st.step).map_err(|e| TrainError::io(&dir.path, e))?;
         let mut t = Self::build(cfg, dir, quiet, st)?;
         t.agent
@@ -230,17 +280,23 @@ impl Trainer {
             .map_err(|e| TrainError::Input(format!("corrupt checkpoint {}: {e}", ck.display())))?;
         let replay_file = ck.join("replay.bin");
         if replay_file.is_file() {
-            let (replay, rng) = ReplayBuffer::load_with_rng(&replay_file)
-                .map_err(|e| TrainError::Input(format!("corrupt checkpoint {}: {e}", ck.display())))?;
+            let (replay, rng) = ReplayBuffer::load_with_rng(&replay_file).map_err(|e| {
+                TrainError::Input(format!("corrupt checkpoint {}: {e}", ck.display()))
+            })?;
             if replay.config() != t.replay.config() {
-                return Err(TrainError::Input(format!("{}: the replay buffer does not match the run's config", ck.display())));
+                return Err(TrainError::Input(format!(
+                    "{}: the replay buffer does not match the run's config",
+                    ck.display()
+                )));
             }
             t.replay = replay;
             if let Some(rng) = rng {
                 t.rng = rng;
             }
         } else {
-            eprintln!("note: the checkpoint has no replay buffer (save_replay = false); resuming with an empty one");
+            eprintln!(
+                "note: the checkpoint has no replay buffer (save_replay = false); resuming with an empty one"
+            );
         }
         match t.st.env.clone() {
             Some(snap) if !snap.needs_reset && t.replay.len() > 0 => {
@@ -252,7 +308,12 @@ impl Trainer {
         Ok(t)
     }
 
-    fn build(cfg: TrainConfig, dir: RunDir, quiet: bool, st: LoopState) -> Result<Trainer, TrainError> {
+    fn build(
+        cfg: TrainConfig,
+        dir: RunDir,
+        quiet: bool,
+        st: LoopState,
+    ) -> Result<Trainer, TrainError> {
         if cfg.threads > 0 {
             tch::set_num_threads(cfg.threads as i32);
         }
@@ -270,14 +331,17 @@ impl Trainer {
                 need as f64 / 1e9
             );
         }
-        let replay = ReplayBuffer::new(rcfg.clone()).map_err(|e| TrainError::Input(e.to_string()))?;
+        let replay =
+            ReplayBuffer::new(rcfg.clone()).map_err(|e| TrainError::Input(e.to_string()))?;
         let batch = Batch::new(&rcfg, cfg.agent.batch_size);
         let rng = if st.replay_rng.is_empty() {
             ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F_5A3B1E)
         } else {
-            hex_rng(&st.replay_rng).ok_or_else(|| TrainError::Input("corrupt checkpoint: replay_rng".into()))?
+            hex_rng(&st.replay_rng)
+                .ok_or_else(|| TrainError::Input("corrupt checkpoint: replay_rng".into()))?
         };
-        let metrics = MetricsWriter::open(&dir.path).map_err(|e| TrainError::io(&dir.path.join("metrics.csv"), e))?;
+        let metrics = MetricsWriter::open(&dir.path)
+            .map_err(|e| TrainError::io(&dir.path.join("metrics.csv"), e))?;
         let stop = Arc::new(AtomicBool::new(false));
         let obs = Observation::State(Vec::new());
         Ok(Trainer {
@@ -326,14 +390,18 @@ impl Trainer {
             ObsMode::Pixels => Observation::Pixels(snap.stack),
             ObsMode::State => {
                 let mut v = Vec::new();
-                self.env.task().state_observation(self.env.physics(), &mut v);
+                self.env
+                    .task()
+                    .state_observation(self.env.physics(), &mut v);
                 Observation::State(v)
             }
         })
     }
 
     fn start_episode(&mut self) -> Result<(), TrainError> {
-        let ts = self.env.reset(Some(episode_seed(self.cfg.seed, self.st.episode)))?;
+        let ts = self
+            .env
+            .reset(Some(episode_seed(self.cfg.seed, self.st.episode)))?;
         self.agent.reset_noise();
         self.obs = ts.observation;
         let t = Instant::now();
@@ -354,8 +422,10 @@ impl Trainer {
         let bar = (!self.quiet && std::io::stderr().is_terminal()).then(|| {
             let b = ProgressBar::new(self.cfg.steps);
             b.set_style(
-                ProgressStyle::with_template("{bar:30} {pos}/{len} env steps  {per_sec}  eta {eta}  {msg}")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+                ProgressStyle::with_template(
+                    "{bar:30} {pos}/{len} env steps  {per_sec}  eta {eta}  {msg}",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
             );
             b.set_position(self.st.step);
             b
@@ -385,7 +455,8 @@ impl Trainer {
             let action = if step < warmup {
                 self.agent.random_action()
             } else {
-                self.agent.act(self.obs.pixels(), self.obs.state(), true, step)?
+                self.agent
+                    .act(self.obs.pixels(), self.obs.state(), true, step)?
             };
             self.st.timers.act += t.elapsed().as_secs_f64();
             // learn
@@ -414,7 +485,13 @@ impl Trainer {
             self.st.episode_return += ts.reward;
             self.obs = ts.observation;
             let t = Instant::now();
-            self.replay.push(&action, ts.reward as f32, ts.discount as f32, frame_of(&self.env, &self.obs), ts.last)?;
+            self.replay.push(
+                &action,
+                ts.reward as f32,
+                ts.discount as f32,
+                frame_of(&self.env, &self.obs),
+                ts.last,
+            )?;
             self.st.timers.replay += t.elapsed().as_secs_f64();
             if ts.last {
                 self.end_episode()?;
@@ -462,14 +539,23 @@ impl Trainer {
     }
 
     fn check_finite(&self, s: &UpdateStats) -> Result<(), TrainError> {
-        for (what, v) in [("the critic loss", s.critic_loss), ("the actor loss", s.actor_loss), ("the mean Q value", s.q_mean)] {
+        for (what, v) in [
+            ("the critic loss", s.critic_loss),
+            ("the actor loss", s.actor_loss),
+            ("the mean Q value", s.q_mean),
+        ] {
             if !v.is_finite() {
                 let checkpoint = self
                     .dir
                     .latest()
                     .map(|p| p.display().to_string())
                     .unwrap_or_else(|| "none yet (no checkpoint was saved before)".into());
-                return Err(TrainError::Diverged { what, value: v, step: self.st.step, checkpoint });
+                return Err(TrainError::Diverged {
+                    what,
+                    value: v,
+                    step: self.st.step,
+                    checkpoint,
+                });
             }
         }
         Ok(())
@@ -490,7 +576,9 @@ impl Trainer {
             wall: self.wall(),
         };
         let t = Instant::now();
-        self.metrics.train(&row).map_err(|e| TrainError::io(&self.dir.path.join("metrics.csv"), e))?;
+        self.metrics
+            .train(&row)
+            .map_err(|e| TrainError::io(&self.dir.path.join("metrics.csv"), e))?;
         self.st.timers.io += t.elapsed().as_secs_f64();
         self.st.episode += 1;
         Ok(())
@@ -503,19 +591,29 @@ impl Trainer {
         if self.eval_env.is_none() {
             self.eval_env = Some(Env::new(self.cfg.env.clone())?);
         }
-        let stem = self.dir.path.join("videos").join(format!("eval_{:08}", self.st.step));
+        let stem = self
+            .dir
+            .path
+            .join("videos")
+            .join(format!("eval_{:08}", self.st.step));
         let returns = run_episodes(
             self.eval_env.as_mut().expect("made above"),
             &mut self.agent,
             self.cfg.eval_episodes,
-            if video { Some(self.cfg.video_size) } else { None },
+            if video {
+                Some(self.cfg.video_size)
+            } else {
+                None
+            },
             Some(&stem),
             self.st.step,
         )?;
         self.st.timers.eval += t.elapsed().as_secs_f64();
         let row = stats_row(self.st.step, &returns, self.wall());
         let t = Instant::now();
-        self.metrics.eval(&row).map_err(|e| TrainError::io(&self.dir.path.join("metrics.csv"), e))?;
+        self.metrics
+            .eval(&row)
+            .map_err(|e| TrainError::io(&self.dir.path.join("metrics.csv"), e))?;
         self.st.last_eval = Some(row.mean);
         if self.st.best_eval.is_none_or(|b| row.mean > b) {
             self.st.best_eval = Some(row.mean);
@@ -533,23 +631,38 @@ impl Trainer {
     }
 
     fn plot(&self) -> Result<(), TrainError> {
-        let rows = metrics::read_eval_rows(&self.dir.path).map_err(|e| TrainError::io(&self.dir.path.join("metrics.jsonl"), e))?;
+        let rows = metrics::read_eval_rows(&self.dir.path)
+            .map_err(|e| TrainError::io(&self.dir.path.join("metrics.jsonl"), e))?;
         let curve = Curve {
-            label: format!("{} {:?} seed {}", self.cfg.preset, self.cfg.env.obs, self.cfg.seed).to_lowercase(),
-            points: rows.iter().map(|r| (r.step as f64, r.mean, r.std)).collect(),
+            label: format!(
+                "{} {:?} seed {}",
+                self.cfg.preset, self.cfg.env.obs, self.cfg.seed
+            )
+            .to_lowercase(),
+            points: rows
+                .iter()
+                .map(|r| (r.step as f64, r.mean, r.std))
+                .collect(),
         };
         let path = self.dir.path.join("plots").join("learning_curve.png");
-        learning_curves(&path, &format!("{} (eval return)", self.cfg.env.task), &[curve])
-            .map_err(|e| TrainError::io(&path, std::io::Error::other(e)))
+        learning_curves(
+            &path,
+            &format!("{} (eval return)", self.cfg.env.task),
+            &[curve],
+        )
+        .map_err(|e| TrainError::io(&path, std::io::Error::other(e)))
     }
 
     fn save_best(&self) -> Result<(), TrainError> {
         let st = &self.st;
         self.dir.save_checkpoint("best", |d| {
             self.agent.save(&d.join("agent.ckpt"))?;
-            self.agent.save_policy_safetensors(&d.join("policy.safetensors"))?;
-            let json = serde_json::to_vec_pretty(&serde_json::json!({"step": st.step, "eval_mean": st.best_eval}))
-                .expect("json");
+            self.agent
+                .save_policy_safetensors(&d.join("policy.safetensors"))?;
+            let json = serde_json::to_vec_pretty(
+                &serde_json::json!({"step": st.step, "eval_mean": st.best_eval}),
+            )
+            .expect("json");
             rundir::write_atomic(&d.join("info.json"), &json)
         })?;
         Ok(())
@@ -570,7 +683,10 @@ impl Trainer {
             if save_replay {
                 replay.save_with_rng(&d.join("replay.bin"), Some(rng))?;
             }
-            rundir::write_atomic(&d.join("trainer.json"), &serde_json::to_vec(&st).expect("json"))
+            rundir::write_atomic(
+                &d.join("trainer.json"),
+                &serde_json::to_vec(&st).expect("json"),
+            )
         })?;
         self.st.timers.io += t.elapsed().as_secs_f64();
         Ok(path)
@@ -591,7 +707,10 @@ impl Trainer {
             device: format!("{:?}", self.agent.device()),
             gl: self.env.backend().map(|b| b.name().to_string()),
         };
-        rundir::write_atomic(&self.dir.path.join("summary.json"), &serde_json::to_vec_pretty(&s).expect("json"))
+        rundir::write_atomic(
+            &self.dir.path.join("summary.json"),
+            &serde_json::to_vec_pretty(&s).expect("json"),
+        )
     }
 }
 
@@ -661,7 +780,8 @@ pub fn run_episodes(
         }
         returns.push(ret);
         if let (Some(v), Some(stem)) = (video, stem) {
-            v.save(stem).map_err(|e| TrainError::io(&stem.with_extension("gif"), e))?;
+            v.save(stem)
+                .map_err(|e| TrainError::io(&stem.with_extension("gif"), e))?;
         }
     }
     Ok(returns)
@@ -670,7 +790,14 @@ pub fn run_episodes(
 fn open_viewer(env: &mut Env, size: usize) -> Option<Renderer> {
     let camera = env.task().camera();
     let gl = env.config().gl;
-    match Renderer::open(env.physics_mut(), camera, size, size, gl, RenderQuality::Auto) {
+    match Renderer::open(
+        env.physics_mut(),
+        camera,
+        size,
+        size,
+        gl,
+        RenderQuality::Auto,
+    ) {
         Ok(r) => Some(r),
         Err(e) => {
             eprintln!("warning: no video ({e})");
@@ -679,9 +806,15 @@ fn open_viewer(env: &mut Env, size: usize) -> Option<Renderer> {
     }
 }
 
-fn record(env: &mut Env, viewer: Option<&mut Renderer>, video: Option<&mut Video>) -> Result<(), TrainError> {
+fn record(
+    env: &mut Env,
+    viewer: Option<&mut Renderer>,
+    video: Option<&mut Video>,
+) -> Result<(), TrainError> {
     if let (Some(r), Some(v)) = (viewer, video) {
-        let img = r.render(env.physics_mut()).map_err(crate::env::EnvError::from)?;
+        let img = r
+            .render(env.physics_mut())
+            .map_err(crate::env::EnvError::from)?;
         v.push(img);
     }
     Ok(())

@@ -28,7 +28,9 @@ impl Meta {
     pub fn now(command: &str) -> Meta {
         Meta {
             version: env!("CARGO_PKG_VERSION").to_string(),
-            commit: option_env!("DDPG_PIXELS_GIT_COMMIT").unwrap_or("unknown").to_string(),
+            commit: option_env!("DDPG_PIXELS_GIT_COMMIT")
+                .unwrap_or("unknown")
+                .to_string(),
             created_unix: std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map(|d| d.as_secs())
@@ -93,7 +95,9 @@ impl RunDir {
     /// (then only the files this program writes are replaced).
     pub fn create(path: &Path, force: bool) -> Result<RunDir, TrainError> {
         if path.exists() {
-            let empty = std::fs::read_dir(path).map(|mut d| d.next().is_none()).unwrap_or(false);
+            let empty = std::fs::read_dir(path)
+                .map(|mut d| d.next().is_none())
+                .unwrap_or(false);
             if !empty && !force {
                 return Err(TrainError::Input(format!(
                     "run directory {} already exists; pick another --out, resume it with --resume {}, or pass --force to overwrite",
@@ -105,14 +109,22 @@ impl RunDir {
                 for sub in ["checkpoints", "videos", "plots", "tb"] {
                     let _ = std::fs::remove_dir_all(path.join(sub));
                 }
-                for f in ["metrics.csv", "metrics.jsonl", "summary.json", "config.toml"] {
+                for f in [
+                    "metrics.csv",
+                    "metrics.jsonl",
+                    "summary.json",
+                    "config.toml",
+                ] {
                     let _ = std::fs::remove_file(path.join(f));
                 }
             }
         }
-        let dir = RunDir { path: path.to_path_buf() };
+        let dir = RunDir {
+            path: path.to_path_buf(),
+        };
         for sub in ["checkpoints", "videos", "plots"] {
-            std::fs::create_dir_all(path.join(sub)).map_err(|e| TrainError::io(&path.join(sub), e))?;
+            std::fs::create_dir_all(path.join(sub))
+                .map_err(|e| TrainError::io(&path.join(sub), e))?;
         }
         Ok(dir)
     }
@@ -125,7 +137,9 @@ impl RunDir {
                 path.display()
             )));
         }
-        Ok(RunDir { path: path.to_path_buf() })
+        Ok(RunDir {
+            path: path.to_path_buf(),
+        })
     }
 
     /// A fresh default name under `runs/`: task_obs_preset_seedN, with -2, -3... if taken.
@@ -147,7 +161,10 @@ impl RunDir {
     /// Write config.toml: `[meta]` and then every config value.
     pub fn write_config(&self, cfg: &TrainConfig, meta: &Meta) -> Result<(), TrainError> {
         let mut t = cfg.to_toml();
-        t.insert("meta".into(), toml::Value::try_from(meta).expect("meta serialises"));
+        t.insert(
+            "meta".into(),
+            toml::Value::try_from(meta).expect("meta serialises"),
+        );
         let text = format!(
             "# ddpg-pixels run configuration: every resolved value. `ddpg-pixels train --config` takes this file\n# (the [meta] table is ignored there).\n{}",
             toml::to_string_pretty(&t).expect("config serialises")
@@ -163,7 +180,9 @@ impl RunDir {
     /// Directory of the latest checkpoint (falls back to the previous one if a swap was cut).
     pub fn latest(&self) -> Option<PathBuf> {
         let c = self.path.join("checkpoints");
-        [c.join("latest"), c.join(".latest.old")].into_iter().find(|p| p.join("trainer.json").is_file())
+        [c.join("latest"), c.join(".latest.old")]
+            .into_iter()
+            .find(|p| p.join("trainer.json").is_file())
     }
 
     /// Write a checkpoint directory through `write` into a temporary directory, then swap it in
@@ -195,9 +214,15 @@ impl RunDir {
 
 /// Read a config.toml (a run's, or a user's file with the same keys) ignoring `[meta]`.
 pub fn read_config_file(path: &Path) -> Result<TrainConfig, TrainError> {
-    let text = std::fs::read_to_string(path).map_err(|e| TrainError::Input(format!("cannot read {}: {e}", path.display())))?;
-    let mut t: toml::Table =
-        text.parse().map_err(|e: toml::de::Error| TrainError::Input(format!("{} is not valid TOML: {}", path.display(), e.message())))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| TrainError::Input(format!("cannot read {}: {e}", path.display())))?;
+    let mut t: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        TrainError::Input(format!(
+            "{} is not valid TOML: {}",
+            path.display(),
+            e.message()
+        ))
+    })?;
     t.remove("meta");
     TrainConfig::from_toml(t).map_err(|e| TrainError::Input(format!("{}: {e}", path.display())))
 }
