@@ -4,7 +4,8 @@
 //! The `peer_*` workloads match `shared/peers/torch_update.py` (3 conv 32x3x3 stride 2,1,1,
 //! Linear 50 + LayerNorm + tanh, 200-200 MLPs with the action at the critic input; state:
 //! 400-300 MLPs with the action at the critic input; one critic, no augmentation, tau 0.01).
-//! `default_*` is the `default` preset (twin critics, random shift, target smoothing).
+//! `default_*` is the `default` preset (twin critics, random shift, target smoothing,
+//! precision `auto`). `_fp32`/`_bf16` name the precision, `_cl` channels-last convs.
 //!
 //! Run: `cargo bench --bench update` (filter e.g. `-- pixel_b64`).
 
@@ -13,7 +14,7 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use ddpg_pixels::agent::noise::AgentRng;
-use ddpg_pixels::agent::{Agent, AgentConfig, ObsShape};
+use ddpg_pixels::agent::{Agent, AgentConfig, ObsShape, Precision};
 use ddpg_pixels::replay::Batch;
 use tch::Device;
 
@@ -92,13 +93,58 @@ fn bench_update(c: &mut Criterion, name: &str, cfg: &AgentConfig, obs: ObsShape,
     }
 }
 
+fn with(mut c: AgentConfig, precision: Precision, channels_last: bool) -> AgentConfig {
+    c.precision = precision;
+    c.channels_last = channels_last;
+    c
+}
+
 fn updates(c: &mut Criterion) {
-    let mut cl = peer_cfg(true);
-    cl.channels_last = true;
-    bench_update(c, "cl_pixel", &cl, PIXELS, 64);
-    bench_update(c, "peer_pixel", &peer_cfg(true), PIXELS, 64);
-    bench_update(c, "peer_pixel", &peer_cfg(true), PIXELS, 256);
-    bench_update(c, "peer_state", &peer_cfg(false), STATE, 64);
+    let (f32_, bf16) = (Precision::Fp32, Precision::Bf16);
+    for n in [64, 256] {
+        bench_update(
+            c,
+            "peer_pixel_fp32",
+            &with(peer_cfg(true), f32_, false),
+            PIXELS,
+            n,
+        );
+        bench_update(
+            c,
+            "peer_pixel_fp32_cl",
+            &with(peer_cfg(true), f32_, true),
+            PIXELS,
+            n,
+        );
+        bench_update(
+            c,
+            "peer_pixel_bf16",
+            &with(peer_cfg(true), bf16, false),
+            PIXELS,
+            n,
+        );
+        bench_update(
+            c,
+            "peer_pixel_bf16_cl",
+            &with(peer_cfg(true), bf16, true),
+            PIXELS,
+            n,
+        );
+    }
+    bench_update(
+        c,
+        "peer_state_fp32",
+        &with(peer_cfg(false), f32_, false),
+        STATE,
+        64,
+    );
+    bench_update(
+        c,
+        "peer_state_bf16",
+        &with(peer_cfg(false), bf16, false),
+        STATE,
+        64,
+    );
     let dp = AgentConfig::preset("default", true).unwrap();
     bench_update(c, "default_pixel", &dp, PIXELS, 64);
     bench_update(c, "default_pixel", &dp, PIXELS, 128);

@@ -1,7 +1,7 @@
 //! Agent tests: gradient routing, the TD target by hand, learning, checkpoints, determinism.
 
 use ddpg_pixels::agent::noise::AgentRng;
-use ddpg_pixels::agent::{Agent, AgentConfig, AgentError, ObsShape, UpdateParts};
+use ddpg_pixels::agent::{Agent, AgentConfig, AgentError, ObsShape, Precision, UpdateParts};
 use ddpg_pixels::replay::Batch;
 use tch::{Device, Kind, Tensor};
 
@@ -185,6 +185,7 @@ fn td_target_by_hand() {
     c.twin_critics = true;
     c.target_noise = 0.0;
     c.reward_scale = 0.1;
+    c.precision = Precision::Fp32;
     let obs = ObsShape::State { dim: 3 };
     let mut agent = Agent::new(&c, obs, 2, Device::Cpu, 5).unwrap();
     let mut rng = AgentRng::new(9);
@@ -249,9 +250,19 @@ fn td_target_by_hand() {
 
 /// 1-D point mass: state (x, goal), x <- clip(x + 0.2 a, -1, 1), reward -|x - goal|, 20 steps.
 #[test]
-fn state_agent_learns_point_mass() {
+fn state_agent_learns_point_mass_fp32() {
+    point_mass(Precision::Fp32);
+}
+
+#[test]
+fn state_agent_learns_point_mass_bf16() {
+    point_mass(Precision::Bf16);
+}
+
+fn point_mass(precision: Precision) {
     threads();
     let mut c = AgentConfig::preset("default", false).unwrap();
+    c.precision = precision;
     c.hidden = vec![64, 64];
     c.actor_lr = 1e-3;
     c.critic_lr = 1e-3;
@@ -330,7 +341,9 @@ fn state_agent_learns_point_mass() {
         ret / n_eval as f32,
         rand_dist / n_eval as f32,
     );
-    eprintln!("point mass: final |x - goal| {dist:.3} (random {rand_dist:.3}), return {ret:.2}");
+    eprintln!(
+        "point mass {precision:?}: final |x - goal| {dist:.3} (random {rand_dist:.3}), return {ret:.2}"
+    );
     assert!(
         dist < 0.08,
         "final distance {dist} (random policy {rand_dist})"
@@ -343,7 +356,16 @@ fn state_agent_learns_point_mass() {
 /// square's horizontal position in [0, 1] (plus the action's sign, so the action matters).
 /// With discount 0 the critic must regress Q(s, a) = r from pixels.
 #[test]
-fn pixel_critic_fits_square_position() {
+fn pixel_critic_fits_square_position_fp32() {
+    pixel_critic(Precision::Fp32);
+}
+
+#[test]
+fn pixel_critic_fits_square_position_bf16() {
+    pixel_critic(Precision::Bf16);
+}
+
+fn pixel_critic(precision: Precision) {
     threads();
     let (c, h, w) = (9usize, 20usize, 20usize);
     let obs = px(c, h, w);
@@ -351,7 +373,14 @@ fn pixel_critic_fits_square_position() {
     cfg.augment = false;
     cfg.reward_scale = 1.0;
     cfg.critic_lr = 1e-3;
+    cfg.precision = precision;
     let mut agent = Agent::new(&cfg, obs, 1, Device::Cpu, 3).unwrap();
+    let want = if precision == Precision::Bf16 {
+        Kind::BFloat16
+    } else {
+        Kind::Float
+    };
+    assert_eq!(agent.compute_kind(), want);
     let mut rng = AgentRng::new(4);
     let make = |rng: &mut AgentRng, n: usize| {
         let mut img = vec![0u8; n * c * h * w];
@@ -402,7 +431,7 @@ fn pixel_critic_fits_square_position() {
         .map(|(q, r)| (q - r).powi(2))
         .sum::<f32>()
         / 200.0;
-    eprintln!("pixel critic: held-out mse {mse:.4}, target variance {var:.4}");
+    eprintln!("pixel critic {precision:?}: held-out mse {mse:.4}, target variance {var:.4}");
     assert!(
         mse < 0.15 * var,
         "critic explains too little: mse {mse} vs variance {var}"

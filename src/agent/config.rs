@@ -30,13 +30,47 @@ pub enum PixelRange {
     Centered,
 }
 
-/// Numeric precision of the forward/backward compute (issue 8). Only `fp32` is implemented;
-/// the field is reserved so configs stay forward compatible.
+/// Numeric precision of the forward/backward compute.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     /// Plain float32 everywhere.
     Fp32,
+    /// bfloat16 for the convs and matmuls (weights and inputs cast in the forward pass);
+    /// fp32 master weights, Adam state, losses, LayerNorm, batch norm, network outputs and
+    /// target accumulation. Runs anywhere, but is only fast with hardware bf16.
+    Bf16,
+    /// `bf16` on CUDA and on CPUs with `avx512_bf16` or AMX (from /proc/cpuinfo), else `fp32`.
+    Auto,
+}
+
+/// True when /proc/cpuinfo lists `avx512_bf16` or `amx_bf16`.
+pub fn cpu_has_fast_bf16() -> bool {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .map(|t| {
+            t.lines()
+                .filter(|l| l.starts_with("flags"))
+                .take(1)
+                .any(|l| {
+                    l.split_whitespace()
+                        .any(|f| f == "avx512_bf16" || f == "amx_bf16")
+                })
+        })
+        .unwrap_or(false)
+}
+
+/// The tensor kind the networks compute in for `p` on `device`.
+pub fn compute_kind(p: Precision, device: tch::Device) -> tch::Kind {
+    let bf16 = match p {
+        Precision::Fp32 => false,
+        Precision::Bf16 => true,
+        Precision::Auto => device.is_cuda() || cpu_has_fast_bf16(),
+    };
+    if bf16 {
+        tch::Kind::BFloat16
+    } else {
+        tch::Kind::Float
+    }
 }
 
 /// All hyperparameters of the DDPG agent. Values of the presets are listed in
@@ -140,7 +174,7 @@ pub struct AgentConfig {
     /// Clip of the target smoothing noise.
     pub target_noise_clip: f64,
 
-    /// Compute precision (issue 8; only fp32 today).
+    /// Compute precision: `fp32`, `bf16` or `auto` (see [`Precision`]).
     pub precision: Precision,
 }
 
@@ -165,7 +199,7 @@ impl AgentConfig {
     /// ReLU MLPs with the action after the critic's first layer (state) or at the first fully
     /// connected layer (pixels), 3 conv layers of 32 3x3 filters (stride 2, 1, 1), pixels in
     /// [0, 1], final layer init 3e-3 / 3e-4, OU(0.15, 0.2), reward scale 1 / 0.1, batch norm,
-    /// separate encoders, no n-step, no augmentation, single critic, no warm-up.
+    /// separate encoders, no n-step, no augmentation, single critic, no warm-up, fp32.
     ///
     /// `default` (tuned for fast CPU learning of cartpole swing-up): shared encoder with a
     /// 50-d LayerNorm+tanh trunk, 200-200 MLPs (400-300 for state), action at the critic input
@@ -173,7 +207,8 @@ impl AgentConfig {
     /// shift (pad 4), twin critics, target smoothing following the exploration std (clip 0.3),
     /// Gaussian exploration 1.0 -> 0.1 over 50k steps, tau 0.01, lr 3e-4 both, batch 128
     /// (pixels) / 256 (state), reward scale 0.1 / 1, no weight decay, no batch norm, 1000
-    /// warm-up steps, replay 1e6 (pixels 1e5).
+    /// warm-up steps, replay 1e6 (pixels 1e5), precision `auto` (bf16 where the hardware has it),
+    /// fp32 NCHW convs otherwise.
     pub fn preset(name: &str, pixels: bool) -> Result<AgentConfig, AgentError> {
         match name {
             "default" => Ok(Self::default_preset(pixels)),
@@ -277,7 +312,7 @@ impl AgentConfig {
             target_noise: 0.2,
             target_noise_follows_schedule: true,
             target_noise_clip: 0.3,
-            precision: Precision::Fp32,
+            precision: Precision::Auto,
         }
     }
 

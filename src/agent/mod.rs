@@ -229,6 +229,7 @@ pub struct Agent {
     /// The actor's own encoder (`separate_encoders` only).
     actor_enc: Option<Group>,
     actor_g: Group,
+    compute_kind: Kind,
     rng: AgentRng,
     ou: OuNoise,
     updates: u64,
@@ -313,16 +314,17 @@ impl Agent {
             return Err(AgentError::Device(format!("cuda:{i} is not available")));
         }
         let mut rng = AgentRng::new(seed);
+        let ck = config::compute_kind(cfg.precision, device);
         let a = action_dim as i64;
 
         let mut be = Builder::default();
-        let encoder = Encoder::build(cfg, &obs, &mut be);
+        let encoder = Encoder::build(cfg, &obs, &mut be, ck);
         encoder.check().map_err(AgentError::Config)?;
         let feat = encoder.out_dim();
         let enc = Group::new(be.build(&mut rng, device), cfg.critic_lr, cfg, 0.0);
 
         let mut bc = Builder::default();
-        let critic = Critic::build(cfg, feat, a, &mut bc);
+        let critic = Critic::build(cfg, feat, a, &mut bc, ck);
         let critic_g = Group::new(
             bc.build(&mut rng, device),
             cfg.critic_lr,
@@ -332,7 +334,7 @@ impl Agent {
 
         let actor_enc = if cfg.separate_encoders {
             let mut b = Builder::default();
-            let _ = Encoder::build(cfg, &obs, &mut b);
+            let _ = Encoder::build(cfg, &obs, &mut b, ck);
             Some(Group::new(
                 b.build(&mut rng, device),
                 cfg.actor_lr,
@@ -344,7 +346,7 @@ impl Agent {
         };
 
         let mut ba = Builder::default();
-        let actor = Mlp::actor(cfg, feat, a, &mut ba);
+        let actor = Mlp::actor(cfg, feat, a, &mut ba, ck);
         let actor_g = Group::new(ba.build(&mut rng, device), cfg.actor_lr, cfg, 0.0);
 
         Ok(Agent {
@@ -359,6 +361,7 @@ impl Agent {
             critic_g,
             actor_enc,
             actor_g,
+            compute_kind: ck,
             rng,
             ou: OuNoise::new(action_dim, cfg.ou_theta, cfg.ou_sigma, cfg.ou_dt),
             updates: 0,
@@ -383,6 +386,11 @@ impl Agent {
     /// The device the networks live on.
     pub fn device(&self) -> Device {
         self.device
+    }
+
+    /// The resolved compute kind (`Kind::Float` or `Kind::BFloat16`, from `precision`).
+    pub fn compute_kind(&self) -> Kind {
+        self.compute_kind
     }
 
     /// Number of updates done so far.
@@ -823,6 +831,22 @@ mod tests {
             let e = parse_device("cuda").unwrap_err().to_string();
             assert!(e.contains("cuda:0 requested"), "{e}");
         }
+    }
+
+    #[test]
+    fn precision_resolves() {
+        use config::{compute_kind, cpu_has_fast_bf16};
+        assert_eq!(compute_kind(Precision::Fp32, Device::Cpu), Kind::Float);
+        assert_eq!(compute_kind(Precision::Bf16, Device::Cpu), Kind::BFloat16);
+        let auto = compute_kind(Precision::Auto, Device::Cpu);
+        assert_eq!(auto == Kind::BFloat16, cpu_has_fast_bf16());
+        assert_eq!(
+            compute_kind(Precision::Auto, Device::Cuda(0)),
+            Kind::BFloat16
+        );
+        let c: AgentConfig = toml::from_str("precision = \"bf16\"").unwrap();
+        assert_eq!(c.precision, Precision::Bf16);
+        assert!(toml::from_str::<AgentConfig>("precision = \"fp16\"").is_err());
     }
 
     #[test]

@@ -48,12 +48,20 @@ fn bn(b: &mut Builder, name: &str, n: i64) -> Bn {
     }
 }
 
-fn apply_lin(ps: &ParamSet, l: Lin, x: &Tensor) -> Tensor {
-    x.linear(&ps.views[l.w], Some(&ps.views[l.b]))
+/// `x W^T + b` in the compute kind `ck`: with bf16 the fp32 master weights are cast in the
+/// forward pass (the cast is differentiable, so gradients arrive in fp32).
+fn apply_lin(ps: &ParamSet, l: Lin, x: &Tensor, ck: Kind) -> Tensor {
+    let (w, b) = (&ps.views[l.w], &ps.views[l.b]);
+    if ck == Kind::Float {
+        x.to_kind(ck).linear(w, Some(b))
+    } else {
+        x.to_kind(ck).linear(&w.to_kind(ck), Some(&b.to_kind(ck)))
+    }
 }
 
+/// Batch norm, always in fp32.
 fn apply_bn(ps: &ParamSet, n: Bn, x: &Tensor, train: bool) -> Tensor {
-    x.batch_norm(
+    x.to_kind(Kind::Float).batch_norm(
         Some(&ps.views[n.w]),
         Some(&ps.views[n.b]),
         Some(&ps.buf_views[n.mean]),
@@ -80,6 +88,8 @@ pub enum Encoder {
         centered: bool,
         /// NHWC memory layout for the convs.
         channels_last: bool,
+        /// Compute kind of the convs and the trunk's matmul (Float or BFloat16).
+        ck: Kind,
         /// Feature width out of the encoder.
         out_dim: i64,
         /// Input shape (C, H, W).
@@ -96,7 +106,7 @@ pub enum Encoder {
 
 impl Encoder {
     /// Declares the encoder's parameters in `b`.
-    pub fn build(cfg: &AgentConfig, obs: &ObsShape, b: &mut Builder) -> Encoder {
+    pub fn build(cfg: &AgentConfig, obs: &ObsShape, b: &mut Builder, ck: Kind) -> Encoder {
         match *obs {
             ObsShape::State { dim } => Encoder::State {
                 bn: cfg.batch_norm.then(|| bn(b, "bn_in", dim as i64)),
@@ -140,6 +150,7 @@ impl Encoder {
                     trunk,
                     centered: cfg.pixel_range == PixelRange::Centered,
                     channels_last: cfg.channels_last,
+                    ck,
                     out_dim,
                     in_shape: [channels as i64, height as i64, width as i64],
                 }
@@ -183,13 +194,19 @@ impl Encoder {
                 trunk,
                 centered,
                 channels_last,
+                ck,
                 ..
             } => {
+                let ck = *ck;
+                // u8 0..255 is exact in bf16 too.
                 let mut h = if *channels_last {
                     // NCHW view over NHWC storage; to_kind keeps the strides.
-                    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2]).to_kind(Kind::Float)
+                    x.permute([0, 2, 3, 1])
+                        .contiguous()
+                        .permute([0, 3, 1, 2])
+                        .to_kind(ck)
                 } else {
-                    x.to_kind(Kind::Float)
+                    x.to_kind(ck)
                 };
                 for (i, ((l, n), &s)) in convs.iter().zip(strides).enumerate() {
                     let (w, b) = (&ps.views[l.w], &ps.views[l.b]);
@@ -201,9 +218,12 @@ impl Encoder {
                             b.shallow_clone()
                         };
                         // (x/255 - 0.5) * w = x * w/255 - 0.5 * sum(w) = x * w0 - 127.5 * sum(w0)
+                        let (w0, b0) = (w0.to_kind(ck), b0.to_kind(ck));
                         h.conv2d(&w0, Some(&b0), [s, s], [0, 0], [1, 1], 1)
                     } else {
-                        h.conv2d(w, Some(b), [s, s], [0, 0], [1, 1], 1)
+                        let (w, b) = (w.to_kind(ck), b.to_kind(ck));
+                        h.to_kind(ck)
+                            .conv2d(&w, Some(&b), [s, s], [0, 0], [1, 1], 1)
                     };
                     if let Some(n) = n {
                         h = apply_bn(ps, *n, &h, train);
@@ -213,7 +233,9 @@ impl Encoder {
                 let mut h = h.flatten(1, -1);
                 if let Some((l, lw, lb)) = trunk {
                     let t = ps.views[*lw].size()[0];
-                    h = apply_lin(ps, *l, &h)
+                    // LayerNorm and tanh in fp32.
+                    h = apply_lin(ps, *l, &h, ck)
+                        .to_kind(Kind::Float)
                         .layer_norm(
                             [t],
                             Some(&ps.views[*lw]),
@@ -237,13 +259,20 @@ pub struct Mlp {
     out: Lin,
     join: Option<usize>,
     tanh: bool,
+    ck: Kind,
 }
 
 impl Mlp {
     /// The actor: features -> hidden -> action_dim, tanh. BN after every hidden layer when
     /// `cfg.batch_norm`.
-    pub fn actor(cfg: &AgentConfig, in_dim: i64, action_dim: i64, b: &mut Builder) -> Mlp {
-        Self::build(cfg, in_dim, action_dim, None, true, b, "")
+    pub fn actor(
+        cfg: &AgentConfig,
+        in_dim: i64,
+        action_dim: i64,
+        b: &mut Builder,
+        ck: Kind,
+    ) -> Mlp {
+        Self::build(cfg, in_dim, action_dim, None, true, b, "", ck)
     }
 
     /// A critic head named `prefix`: (features, action) -> hidden -> 1, the action joining at
@@ -254,11 +283,22 @@ impl Mlp {
         action_dim: i64,
         b: &mut Builder,
         prefix: &str,
+        ck: Kind,
     ) -> Mlp {
         let join = cfg.critic_action_layer;
-        Self::build(cfg, in_dim, 1, Some((join, action_dim)), false, b, prefix)
+        Self::build(
+            cfg,
+            in_dim,
+            1,
+            Some((join, action_dim)),
+            false,
+            b,
+            prefix,
+            ck,
+        )
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn build(
         cfg: &AgentConfig,
         in_dim: i64,
@@ -267,6 +307,7 @@ impl Mlp {
         tanh: bool,
         b: &mut Builder,
         prefix: &str,
+        ck: Kind,
     ) -> Mlp {
         let mut layers = Vec::new();
         let mut d = in_dim;
@@ -290,6 +331,7 @@ impl Mlp {
             out,
             join: join.map(|(j, _)| j),
             tanh,
+            ck,
         }
     }
 
@@ -306,15 +348,16 @@ impl Mlp {
             if let (Some(j), Some(a)) = (self.join, extra)
                 && j == i
             {
-                h = Tensor::cat(&[&h, a], 1);
+                h = Tensor::cat(&[h.to_kind(self.ck), a.to_kind(self.ck)], 1);
             }
-            h = apply_lin(ps, *l, &h);
+            h = apply_lin(ps, *l, &h, self.ck);
             if let Some(n) = n {
                 h = apply_bn(ps, *n, &h, train);
             }
             h = h.relu();
         }
-        let y = apply_lin(ps, self.out, &h);
+        // Outputs (actions, Q values) in fp32.
+        let y = apply_lin(ps, self.out, &h, self.ck).to_kind(Kind::Float);
         if self.tanh { y.tanh() } else { y }
     }
 }
@@ -328,10 +371,16 @@ pub struct Critic {
 
 impl Critic {
     /// Declares the heads in `b`.
-    pub fn build(cfg: &AgentConfig, in_dim: i64, action_dim: i64, b: &mut Builder) -> Critic {
+    pub fn build(
+        cfg: &AgentConfig,
+        in_dim: i64,
+        action_dim: i64,
+        b: &mut Builder,
+        ck: Kind,
+    ) -> Critic {
         let n = if cfg.twin_critics { 2 } else { 1 };
         let heads = (0..n)
-            .map(|i| Mlp::critic(cfg, in_dim, action_dim, b, &format!("q{}.", i + 1)))
+            .map(|i| Mlp::critic(cfg, in_dim, action_dim, b, &format!("q{}.", i + 1), ck))
             .collect();
         Critic { heads }
     }
