@@ -651,3 +651,49 @@ fn bad_inputs_are_errors_not_panics() {
         assert!(r.iter().all(|x| (-1.0..=1.0).contains(x)));
     }
 }
+
+/// Channels-last and bf16 change the arithmetic, not the function: the same weights give
+/// (nearly) the same Q values and actions.
+#[test]
+fn layouts_and_precisions_agree() {
+    threads();
+    let obs = px(9, 20, 20);
+    let mut rng = AgentRng::new(5);
+    let batch = random_batch(&mut rng, obs, 2, 6);
+    let mut outs = Vec::new();
+    for (prec, cl) in [
+        (Precision::Fp32, false),
+        (Precision::Fp32, true),
+        (Precision::Bf16, false),
+        (Precision::Bf16, true),
+    ] {
+        let mut c = small_pixel_cfg();
+        c.precision = prec;
+        c.channels_last = cl;
+        let mut a = Agent::new(&c, obs, 2, Device::Cpu, 8).unwrap();
+        let q = a
+            .q_values(Some(&batch.obs_u8), None, &batch.action, 6)
+            .unwrap();
+        let mu = a
+            .act(Some(&batch.obs_u8[..obs.numel()]), None, false, 0)
+            .unwrap();
+        outs.push((prec, cl, q, mu));
+    }
+    let (_, _, q0, mu0) = &outs[0];
+    let scale = q0.iter().map(|v| v.abs()).fold(1e-3f32, f32::max);
+    for (prec, cl, q, mu) in &outs[1..] {
+        let tol = if *prec == Precision::Bf16 { 0.05 } else { 1e-4 };
+        for (a, b) in q.iter().zip(q0) {
+            assert!(
+                (a - b).abs() <= tol * scale,
+                "{prec:?} cl={cl}: q {a} vs {b}"
+            );
+        }
+        for (a, b) in mu.iter().zip(mu0) {
+            assert!(
+                (a - b).abs() <= tol.max(1e-5),
+                "{prec:?} cl={cl}: mu {a} vs {b}"
+            );
+        }
+    }
+}

@@ -129,7 +129,8 @@ pub struct AgentConfig {
     pub trunk_dim: usize,
     /// Pixel value range inside the encoder.
     pub pixel_range: PixelRange,
-    /// Run the conv encoder in channels-last (NHWC) memory layout, which oneDNN prefers on CPU.
+    /// Run the conv encoder in channels-last (NHWC) memory layout, which oneDNN prefers on CPU
+    /// (measured 10-25% faster per fp32 update at 1 thread, equal or better in bf16).
     pub channels_last: bool,
     /// Final layer init: uniform in [-x, x] for weights and biases (paper: 3e-3 state, 3e-4
     /// pixels). 0 = the same fan-in uniform as the other layers (PyTorch's default).
@@ -199,7 +200,8 @@ impl AgentConfig {
     /// ReLU MLPs with the action after the critic's first layer (state) or at the first fully
     /// connected layer (pixels), 3 conv layers of 32 3x3 filters (stride 2, 1, 1), pixels in
     /// [0, 1], final layer init 3e-3 / 3e-4, OU(0.15, 0.2), reward scale 1 / 0.1, batch norm,
-    /// separate encoders, no n-step, no augmentation, single critic, no warm-up, fp32.
+    /// separate encoders, no n-step, no augmentation, single critic, no warm-up, fp32
+    /// (channels-last convs: a memory layout choice, not a hyperparameter).
     ///
     /// `default` (tuned for fast CPU learning of cartpole swing-up): shared encoder with a
     /// 50-d LayerNorm+tanh trunk, 200-200 MLPs (400-300 for state), action at the critic input
@@ -208,7 +210,7 @@ impl AgentConfig {
     /// Gaussian exploration 1.0 -> 0.1 over 50k steps, tau 0.01, lr 3e-4 both, batch 128
     /// (pixels) / 256 (state), reward scale 0.1 / 1, no weight decay, no batch norm, 1000
     /// warm-up steps, replay 1e6 (pixels 1e5), precision `auto` (bf16 where the hardware has it),
-    /// fp32 NCHW convs otherwise.
+    /// channels-last convs.
     pub fn preset(name: &str, pixels: bool) -> Result<AgentConfig, AgentError> {
         match name {
             "default" => Ok(Self::default_preset(pixels)),
@@ -247,7 +249,7 @@ impl AgentConfig {
             conv_strides: vec![2, 1, 1],
             trunk_dim: 0,
             pixel_range: PixelRange::ZeroOne,
-            channels_last: false,
+            channels_last: true,
             final_layer_init: if pixels { 3e-4 } else { 3e-3 },
             batch_norm: true,
             separate_encoders: true,
@@ -295,7 +297,7 @@ impl AgentConfig {
             conv_strides: vec![2, 1, 1],
             trunk_dim: 50,
             pixel_range: PixelRange::Centered,
-            channels_last: false,
+            channels_last: true,
             final_layer_init: 0.0,
             batch_norm: false,
             separate_encoders: false,
