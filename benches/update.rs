@@ -7,7 +7,11 @@
 //! `default_*` is the `default` preset (twin critics, random shift, target smoothing,
 //! precision `auto`). `_fp32`/`_bf16` name the precision, `_cl` channels-last convs.
 //!
-//! Run: `cargo bench --bench update` (filter e.g. `-- pixel_b64`).
+//! Run: `cargo bench --bench update` (filter e.g. `-- pixel_fp32_b64`).
+//!
+//! On a 2-core machine shared with other work, 2 libtorch threads can be many times slower
+//! than 1 (OpenMP threads spin at barriers while the other core is taken); measure on a quiet
+//! machine, or compare with `OMP_WAIT_POLICY=PASSIVE`, which removes most of that penalty.
 
 use std::hint::black_box;
 use std::time::Duration;
