@@ -233,7 +233,7 @@ fn sigint_saves_and_resume_continues() {
     )
     .unwrap();
     let saved = st["step"].as_u64().unwrap();
-    assert!(saved >= 1000 && saved % 8 == 0, "saved at {saved}");
+    assert!(saved >= 1000 && saved % 2 == 0, "saved at {saved}");
     assert!(dir.join("checkpoints/latest/replay.bin").is_file());
     let target = saved + 400;
     let o = run(&[

@@ -68,10 +68,12 @@ impl TrainConfig {
             ..EnvConfig::default()
         };
         let (env, steps) = match name {
-            // DrQ/PlaNet use action repeat 8 on cartpole; three stacked 64x64 frames.
+            // Pixels: action repeat 8 (DrQ and PlaNet on cartpole), so a 100k-step run needs
+            // 12.5k pixel updates. State updates are ~10x cheaper, so the state agent takes
+            // repeat 2 (DrQ-v2's choice): 4x the decisions and updates in the same env steps.
             "default" => (
                 EnvConfig {
-                    action_repeat: 8,
+                    action_repeat: if pixels { 8 } else { 2 },
                     frame_stack: 3,
                     ..base_env
                 },
