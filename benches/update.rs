@@ -46,6 +46,7 @@ fn batch(obs: ObsShape, n: usize, rng: &mut AgentRng) -> Batch {
     let px = obs.is_pixels();
     Batch {
         size: n,
+        ids: (0..n as u64).collect(),
         obs_u8: if px {
             (0..m).map(|_| rng.below(256) as u8).collect()
         } else {

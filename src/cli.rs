@@ -508,6 +508,22 @@ pub fn compare(
     )
     .map_err(CliError::Runtime)?;
     std::fs::write(out.join("compare.md"), &md).map_err(|e| CliError::Runtime(e.to_string()))?;
+    let mut csv = String::from("group,seed,run,env_step,eval_return_mean,eval_return_std\n");
+    for g in groups.values() {
+        for (seed, dir, rows, _) in &g.runs {
+            for r in rows {
+                csv.push_str(&format!(
+                    "{},{seed},{},{},{:.3},{:.3}\n",
+                    g.label,
+                    dir.display(),
+                    r.step,
+                    r.mean,
+                    r.std
+                ));
+            }
+        }
+    }
+    std::fs::write(out.join("curves.csv"), csv).map_err(|e| CliError::Runtime(e.to_string()))?;
     print!("{md}");
     println!("plot: {}", png.display());
     Ok(())

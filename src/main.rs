@@ -109,7 +109,7 @@ enum Command {
         /// A CSV of published curves to plot beside ours (columns agent,frame,episode_reward), e.g. results/anchors/drqv2_cartpole_swingup.csv.
         #[arg(long)]
         anchor: Option<PathBuf>,
-        /// Where to write compare.png and compare.md.
+        /// Where to write compare.png, compare.md and curves.csv (per seed: env step, eval return).
         #[arg(long, default_value = ".")]
         out: PathBuf,
     },

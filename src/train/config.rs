@@ -39,12 +39,6 @@ pub struct TrainConfig {
     pub save_replay: bool,
     /// Plain log line every this many env steps (non-terminal or --quiet).
     pub log_every: u64,
-    /// Run the actor (env stepping and rendering) on its own thread while the learner updates,
-    /// with the policy weights refreshed every `sync_every` agent steps. Off: the exact
-    /// sequential loop (bit-reproducible).
-    pub parallel: bool,
-    /// Agent steps between policy refreshes of the actor thread (parallel only).
-    pub sync_every: usize,
     /// Environment settings.
     pub env: EnvConfig,
     /// Agent hyperparameters.
@@ -110,8 +104,6 @@ impl TrainConfig {
             checkpoint_every: 20_000,
             save_replay: true,
             log_every: 5_000,
-            parallel: false,
-            sync_every: 1,
             env,
             agent,
         })
@@ -148,9 +140,6 @@ impl TrainConfig {
         }
         if self.checkpoint_every == 0 || self.log_every == 0 {
             return Err("checkpoint_every and log_every must be at least 1".into());
-        }
-        if self.sync_every == 0 {
-            return Err("sync_every must be at least 1".into());
         }
         self.agent.validate().map_err(|e| e.to_string())
     }

@@ -299,7 +299,7 @@ impl Trainer {
             );
         }
         match t.st.env.clone() {
-            Some(snap) if !snap.needs_reset && t.replay.len() > 0 => {
+            Some(snap) if !snap.needs_reset && !t.replay.is_empty() => {
                 t.env.restore(&snap)?;
                 t.obs = t.current_obs()?;
             }
@@ -335,7 +335,7 @@ impl Trainer {
             ReplayBuffer::new(rcfg.clone()).map_err(|e| TrainError::Input(e.to_string()))?;
         let batch = Batch::new(&rcfg, cfg.agent.batch_size);
         let rng = if st.replay_rng.is_empty() {
-            ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F_5A3B1E)
+            ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F5A_3B1E)
         } else {
             hex_rng(&st.replay_rng)
                 .ok_or_else(|| TrainError::Input("corrupt checkpoint: replay_rng".into()))?
