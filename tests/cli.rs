@@ -397,3 +397,37 @@ fn record_and_tasks_and_doctor() {
         ],
     );
 }
+
+#[test]
+fn divergence_stops_with_a_message_and_keeps_the_last_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--obs",
+        "state",
+        "--smoke",
+        "--out",
+        d,
+        "--quiet",
+        "--set",
+        "agent.critic_lr=1e30",
+        "--set",
+        "agent.actor_lr=1e30",
+        "--set",
+        "agent.warmup_steps=600",
+        "--set",
+        "checkpoint_every=500",
+    ]);
+    assert_exit(&o, 1, &["stopped:", "became", "checkpoints/latest"]);
+    // the checkpoint saved before the divergence is intact and loads
+    let st: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("checkpoints/latest/trainer.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(st["step"], 500);
+    let o = run(&["eval", d, "--checkpoint", "latest", "--episodes", "1"]);
+    assert_exit(&o, 0, &["return"]);
+}

@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Reproduce the learning results in the README: default preset from pixels and from state,
+# seeds 1-3, 100k env steps each, the paper preset (1 seed each), then the comparison table,
+# plot and per-seed curves in results/. Long: about 20-35 min per pixel run on 2 CPU cores.
+#   scripts/results.sh [SEEDS...]     (default: 1 2 3)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup-deps
+cargo build --release --locked
+BIN=target/release/ddpg-pixels
+SEEDS=("${@:-1 2 3}")
+mkdir -p runs results
+export OMP_WAIT_POLICY=PASSIVE
+for s in ${SEEDS[@]}; do
+  for obs in pixels state; do
+    d=runs/cartpole_swingup_${obs}_default_seed$s
+    [ -f "$d/summary.json" ] || $BIN train cartpole_swingup --obs $obs --seed $s --out "$d" --force --quiet
+  done
+done
+for obs in pixels state; do
+  d=runs/cartpole_swingup_${obs}_paper_seed1
+  [ -f "$d/summary.json" ] || $BIN train cartpole_swingup --obs $obs --preset paper --seed 1 --out "$d" --force --quiet
+done
+$BIN compare runs/cartpole_swingup_*_seed* --at 50000,100000 \
+  --anchor results/anchors/drqv2_cartpole_swingup.csv --out results
