@@ -69,6 +69,36 @@ pub fn report() -> (String, bool) {
                 .to_string()
         }
     );
+    let flags: Vec<String> = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("flags"))
+                .map(|l| l.to_string())
+        })
+        .map(|l| {
+            l.split_whitespace()
+                .filter(|f| ["avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"].contains(f))
+                .map(String::from)
+                .collect()
+        })
+        .unwrap_or_default();
+    let bf16 = crate::agent::config::cpu_has_fast_bf16();
+    let _ = writeln!(
+        out,
+        "CPU:       {} ({}); precision auto = {}",
+        cpu_model().unwrap_or_else(|| "unknown".into()),
+        if flags.is_empty() {
+            "no AVX2/AVX-512 flags seen".to_string()
+        } else {
+            flags.join(" ")
+        },
+        if bf16 || cuda {
+            "bf16 (fast bf16 matmuls detected)"
+        } else {
+            "fp32 (no avx512_bf16/AMX)"
+        }
+    );
     let _ = writeln!(
         out,
         "MuJoCo:    {}  ({})",
@@ -120,4 +150,13 @@ pub fn report() -> (String, bool) {
         }
     }
     (out, ok)
+}
+
+/// The CPU model name from /proc/cpuinfo.
+pub fn cpu_model() -> Option<String> {
+    let t = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    t.lines()
+        .find(|l| l.starts_with("model name"))
+        .and_then(|l| l.split(':').nth(1))
+        .map(|s| s.trim().to_string())
 }
