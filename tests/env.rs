@@ -272,7 +272,7 @@ fn unknown_task_lists_known_ones() {
     }
     assert!(
         Env::new(EnvConfig {
-            action_repeat: 3,
+            action_repeat: 0,
             obs: ObsMode::State,
             ..Default::default()
         })
@@ -469,4 +469,28 @@ fn state_runs_never_touch_gl() {
     let maps = std::fs::read_to_string("/proc/self/maps").unwrap();
     // This test binary may have opened GL in other tests; only check that state envs report none.
     let _ = maps;
+}
+
+#[test]
+fn action_repeat_that_does_not_divide_the_episode() {
+    // The DDPG paper's repeat 3: 333 steps of 3 and a last step of 1, 1000 physics steps.
+    let mut env = state_env("cartpole_swingup", 3);
+    let mut one = state_env("cartpole_swingup", 1);
+    env.reset(Some(4)).unwrap();
+    one.reset(Some(4)).unwrap();
+    let mut n = 0;
+    loop {
+        let ts = env.step(&[0.3]).unwrap();
+        n += 1;
+        let k = if n == 334 { 1 } else { 3 };
+        let sum: f64 = (0..k).map(|_| one.step(&[0.3]).unwrap().reward).sum();
+        assert!((ts.reward - sum).abs() < 1e-9);
+        if ts.last {
+            break;
+        }
+    }
+    assert_eq!(
+        (n, env.physics_steps(), env.episode_agent_steps()),
+        (334, 1000, 334)
+    );
 }

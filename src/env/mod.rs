@@ -88,7 +88,8 @@ pub struct EnvConfig {
     pub task: String,
     /// Pixels or state.
     pub obs: ObsMode,
-    /// Physics steps per agent step; rewards are summed. 1000 must divide evenly.
+    /// Physics steps per agent step; rewards are summed. When it does not divide the episode
+    /// (e.g. 3 into 1000) the last agent step runs only the physics steps left.
     pub action_repeat: usize,
     /// Frames stacked along the channel axis (pixels).
     pub frame_stack: usize,
@@ -101,6 +102,35 @@ pub struct EnvConfig {
     pub gl: GlChoice,
     /// Render look.
     pub quality: RenderQuality,
+}
+
+impl EnvConfig {
+    /// Check the settings (the task name is checked by [`make_task`]).
+    pub fn validate(&self) -> Result<(), EnvError> {
+        if self.action_repeat == 0 {
+            return Err(EnvError::BadConfig(
+                "action_repeat must be at least 1".into(),
+            ));
+        }
+        if self.obs == ObsMode::Pixels {
+            if self.frame_stack == 0
+                || self.image_size == 0
+                || self.image_size > crate::render::MAX_RENDER_SIZE
+            {
+                return Err(EnvError::BadConfig(format!(
+                    "frame_stack must be at least 1 and image_size in 1..={}",
+                    crate::render::MAX_RENDER_SIZE
+                )));
+            }
+            if self.render_every_repeat && self.frame_stack != self.action_repeat {
+                return Err(EnvError::BadConfig(format!(
+                    "render_every_repeat stacks one frame per repeat: frame_stack ({}) must equal action_repeat ({})",
+                    self.frame_stack, self.action_repeat
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for EnvConfig {
@@ -207,26 +237,7 @@ impl Env {
     /// Build an environment. Pixel observations open a renderer (GL); state ones never touch GL.
     pub fn new(cfg: EnvConfig) -> Result<Env, EnvError> {
         let task = make_task(&cfg.task)?;
-        let episode = task.episode_physics_steps();
-        if cfg.action_repeat == 0 || episode % cfg.action_repeat != 0 {
-            return Err(EnvError::BadConfig(format!(
-                "action_repeat {} must divide the episode length {episode}",
-                cfg.action_repeat
-            )));
-        }
-        if cfg.obs == ObsMode::Pixels {
-            if cfg.frame_stack == 0 || cfg.image_size == 0 {
-                return Err(EnvError::BadConfig(
-                    "frame_stack and image_size must be at least 1".into(),
-                ));
-            }
-            if cfg.render_every_repeat && cfg.frame_stack != cfg.action_repeat {
-                return Err(EnvError::BadConfig(format!(
-                    "render_every_repeat stacks one frame per repeat: frame_stack ({}) must equal action_repeat ({})",
-                    cfg.frame_stack, cfg.action_repeat
-                )));
-            }
-        }
+        cfg.validate()?;
         let model = MjModel::from_xml_string(task.model_xml())
             .map_err(|e| EnvError::Model(e.to_string()))?;
         let mut physics = MjData::new(Box::new(model));
@@ -297,9 +308,13 @@ impl Env {
         &self.action_spec
     }
 
-    /// Agent steps per episode (episode physics steps / action repeat).
+    /// Agent steps per episode: episode physics steps / action repeat, rounded up (when the
+    /// repeat does not divide the episode, the last agent step runs the physics steps left,
+    /// as dm_control's action-repeat wrappers do).
     pub fn episode_agent_steps(&self) -> usize {
-        self.task.episode_physics_steps() / self.cfg.action_repeat
+        self.task
+            .episode_physics_steps()
+            .div_ceil(self.cfg.action_repeat)
     }
 
     /// Physics steps done in the current episode.
@@ -355,7 +370,9 @@ impl Env {
         }
         let mut reward = 0.0;
         let frame_len = 3 * self.cfg.image_size * self.cfg.image_size;
-        for k in 0..self.cfg.action_repeat {
+        let left = self.task.episode_physics_steps() - self.physics_steps;
+        let repeats = self.cfg.action_repeat.min(left);
+        for k in 0..repeats {
             self.physics.step();
             self.physics_steps += 1;
             if !self
@@ -372,6 +389,16 @@ impl Env {
             if self.cfg.render_every_repeat && self.renderer.is_some() {
                 let frame = self.render_frame()?;
                 self.stack[k * frame_len..(k + 1) * frame_len].copy_from_slice(&frame);
+            }
+        }
+        if self.cfg.render_every_repeat
+            && self.renderer.is_some()
+            && repeats < self.cfg.action_repeat
+        {
+            // The episode's last, shorter step: repeat its last frame in the remaining slots.
+            let last = self.stack[(repeats - 1) * frame_len..repeats * frame_len].to_vec();
+            for k in repeats..self.cfg.action_repeat {
+                self.stack[k * frame_len..(k + 1) * frame_len].copy_from_slice(&last);
             }
         }
         if !self.cfg.render_every_repeat && self.renderer.is_some() {

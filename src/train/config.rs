@@ -141,6 +141,7 @@ impl TrainConfig {
         if self.checkpoint_every == 0 || self.log_every == 0 {
             return Err("checkpoint_every and log_every must be at least 1".into());
         }
+        self.env.validate().map_err(|e| e.to_string())?;
         self.agent.validate().map_err(|e| e.to_string())
     }
 

@@ -430,7 +430,6 @@ impl Trainer {
             b.set_position(self.st.step);
             b
         });
-        let repeat = self.cfg.env.action_repeat as u64;
         let warmup = self.cfg.agent.warmup_steps;
         let batch = self.cfg.agent.batch_size;
         let mut last_log = (Instant::now(), self.st.step);
@@ -478,9 +477,10 @@ impl Trainer {
             }
             // step the env
             let t = Instant::now();
+            let before = self.env.physics_steps() as u64;
             let ts = self.env.step(&action)?;
             self.st.timers.env += t.elapsed().as_secs_f64();
-            self.st.step += repeat;
+            self.st.step += self.env.physics_steps() as u64 - before;
             self.st.agent_steps += 1;
             self.st.episode_return += ts.reward;
             self.obs = ts.observation;
