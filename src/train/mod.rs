@@ -222,11 +222,17 @@ impl Trainer {
             .out
             .clone()
             .unwrap_or_else(|| RunDir::default_path(&cfg));
+        let existed = path.exists();
         let dir = RunDir::create(&path, opts.force)?;
-        dir.write_config(&cfg, &Meta::now(&opts.command))?;
-        let mut t = Self::build(cfg, dir, opts.quiet, LoopState::default())?;
-        t.start_episode()?;
-        Ok(t)
+        let made = dir
+            .write_config(&cfg, &Meta::now(&opts.command))
+            .and_then(|_| Self::build(cfg, dir, opts.quiet, LoopState::default()))
+            .and_then(|mut t| t.start_episode().map(|_| t));
+        if made.is_err() && !existed {
+            // Nothing was trained: leave no half-made run directory behind.
+            let _ = std::fs::remove_dir_all(&path);
+        }
+        made
     }
 
     /// Continue a stopped run from its latest checkpoint. `steps`, if given, replaces the
