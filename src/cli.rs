@@ -515,7 +515,9 @@ pub fn compare(
                 csv.push_str(&format!(
                     "{},{seed},{},{},{:.3},{:.3}\n",
                     g.label,
-                    dir.display(),
+                    dir.file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default(),
                     r.step,
                     r.mean,
                     r.std
