@@ -134,7 +134,8 @@ pub fn eval_seed(k: usize) -> u64 {
     1_000_000_000 + k as u64
 }
 
-fn obs_shape(spec: ObservationSpec) -> ObsShape {
+/// The agent's observation shape for an env's observation spec.
+pub fn obs_shape(spec: ObservationSpec) -> ObsShape {
     match spec {
         ObservationSpec::Pixels {
             channels,
