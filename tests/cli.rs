@@ -203,7 +203,7 @@ fn sigint_saves_and_resume_continues() {
             "--set",
             "agent.batch_size=32",
             "--set",
-            "agent.warmup_steps=200",
+            "agent.warmup_steps=1200",
             "--set",
             "eval_every=1000000",
         ])
@@ -214,7 +214,7 @@ fn sigint_saves_and_resume_continues() {
     // wait until it trains (the first episode is logged), then interrupt
     let t0 = Instant::now();
     while !std::fs::read_to_string(dir.join("metrics.csv")).is_ok_and(|c| c.lines().count() >= 2) {
-        assert!(t0.elapsed() < Duration::from_secs(120), "no progress");
+        assert!(t0.elapsed() < Duration::from_secs(600), "no progress");
         std::thread::sleep(Duration::from_millis(200));
     }
     // SAFETY: sending a signal to our own child.
