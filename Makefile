@@ -12,7 +12,7 @@ deps:
 ## The main job: set up, build (release), train cartpole_swingup from pixels with the defaults.
 train: deps
 	$(CARGO) build --release --locked
-	target/release/ddpg-pixels train cartpole_swingup $(ARGS)
+	$${CARGO_TARGET_DIR:-target}/release/ddpg-pixels train cartpole_swingup $(ARGS)
 
 ## The whole test suite: set up, build, run every test.
 test: deps

@@ -7,7 +7,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup-deps
 cargo build --release --locked
-BIN=target/release/ddpg-pixels
+BIN=${CARGO_TARGET_DIR:-target}/release/ddpg-pixels
 SEEDS=("${@:-1 2 3}")
 mkdir -p runs results
 export OMP_WAIT_POLICY=PASSIVE
