@@ -6,7 +6,7 @@ use std::sync::atomic::Ordering;
 
 use crate::agent::{Agent, parse_device};
 use crate::env::{Env, EnvConfig, ObsMode};
-use crate::render::{GlChoice, RenderQuality};
+use crate::render::GlChoice;
 use crate::report::plot::{Curve, learning_curves};
 use crate::report::read_eval_rows;
 use crate::report::video::Video;
@@ -318,16 +318,9 @@ pub fn record(
     };
     std::fs::create_dir_all(out)
         .map_err(|e| CliError::Runtime(format!("cannot create {}: {e}", out.display())))?;
-    let camera = env.task().camera();
-    let mut viewer = crate::render::Renderer::open(
-        env.physics_mut(),
-        camera,
-        size,
-        size,
-        gl,
-        RenderQuality::Auto,
-    )
-    .map_err(|e| CliError::Runtime(e.to_string()))?;
+    let mut viewer = env
+        .open_viewer(size, gl)
+        .map_err(|e| CliError::Runtime(e.to_string()))?;
     let mut rng = crate::replay::ReplayRng::new(seed);
     for k in 0..episodes {
         let mut video = Video::new(

@@ -463,6 +463,20 @@ impl Env {
         &mut self.physics
     }
 
+    /// A renderer of the task's camera at a viewing size (videos), on `gl`, independent of
+    /// the observation renderer.
+    pub fn open_viewer(&mut self, size: usize, gl: GlChoice) -> Result<Renderer, RenderError> {
+        let camera = self.task.camera();
+        Renderer::open(
+            &mut self.physics,
+            camera,
+            size,
+            size,
+            gl,
+            RenderQuality::Auto,
+        )
+    }
+
     /// Joint positions.
     pub fn qpos(&self) -> &[f64] {
         self.physics.qpos()

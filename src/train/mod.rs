@@ -16,7 +16,7 @@ use rand::SeedableRng;
 
 use crate::agent::{Agent, ObsShape, UpdateStats, parse_device};
 use crate::env::{Env, EnvConfig, ObsMode, Observation, ObservationSpec};
-use crate::render::{RenderQuality, Renderer};
+use crate::render::Renderer;
 use crate::replay::{Batch, Frame, ObsKind, ReplayBuffer, ReplayConfig, ReplayRng};
 use crate::report::plot::{Curve, learning_curves};
 use crate::report::video::Video;
@@ -521,7 +521,7 @@ impl Trainer {
                     fmt_opt(self.st.last_eval),
                     fmt_opt(self.st.best_eval)
                 ));
-            } else if crossed(self.cfg.log_every) && !self.quiet_all() {
+            } else if crossed(self.cfg.log_every) {
                 let dt = last_log.0.elapsed().as_secs_f64().max(1e-9);
                 eprintln!(
                     "step {now}/{} | {:.0} env steps/s | episodes {} | last eval {} | best {}",
@@ -539,10 +539,6 @@ impl Trainer {
         }
         self.write_summary()?;
         Ok(Outcome::Finished)
-    }
-
-    fn quiet_all(&self) -> bool {
-        false
     }
 
     fn check_finite(&self, s: &UpdateStats) -> Result<(), TrainError> {
@@ -795,22 +791,10 @@ pub fn run_episodes(
 }
 
 fn open_viewer(env: &mut Env, size: usize) -> Option<Renderer> {
-    let camera = env.task().camera();
     let gl = env.config().gl;
-    match Renderer::open(
-        env.physics_mut(),
-        camera,
-        size,
-        size,
-        gl,
-        RenderQuality::Auto,
-    ) {
-        Ok(r) => Some(r),
-        Err(e) => {
-            eprintln!("warning: no video ({e})");
-            None
-        }
-    }
+    env.open_viewer(size, gl)
+        .map_err(|e| eprintln!("warning: no video ({e})"))
+        .ok()
 }
 
 fn record(
