@@ -7,6 +7,9 @@
 //! `default_*` is the `default` preset (twin critics, random shift, target smoothing,
 //! precision `auto`). `_fp32`/`_bf16` name the precision, `_cl` channels-last convs.
 //!
+//! `matmul2048/*` measures the machine's fp32 and bf16 matrix-product peak; every workload
+//! reports FLOP/s as criterion's "elem/s" (FLOPs counted by `agent::flops`).
+//!
 //! Run: `cargo bench --bench update` (filter e.g. `-- pixel_fp32_b64`).
 //!
 //! On a 2-core machine shared with other work, 2 libtorch threads can be many times slower
@@ -16,11 +19,12 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use ddpg_pixels::agent::flops::update_flops;
 use ddpg_pixels::agent::noise::AgentRng;
 use ddpg_pixels::agent::{Agent, AgentConfig, ObsShape, Precision};
 use ddpg_pixels::replay::Batch;
-use tch::Device;
+use tch::{Device, Kind, Tensor};
 
 const PIXELS: ObsShape = ObsShape::Pixels {
     channels: 9,
@@ -85,6 +89,8 @@ fn bench_update(c: &mut Criterion, name: &str, cfg: &AgentConfig, obs: ObsShape,
             agent.update(&b, 0).unwrap();
         }
         let mut g = c.benchmark_group("update");
+        // Criterion's "elem/s" is then FLOP/s (counted as in `agent::flops`).
+        g.throughput(Throughput::Elements(update_flops(cfg, obs, 1, n) as u64));
         if obs.is_pixels() {
             g.sample_size(10).warm_up_time(Duration::from_secs(1));
             g.measurement_time(Duration::from_secs(if n > 64 { 12 } else { 6 }));
@@ -157,6 +163,26 @@ fn updates(c: &mut Criterion) {
     bench_update(c, "default_state", &ds, STATE, 64);
 }
 
+/// The machine's matrix-product peak: a 2048x2048 product in fp32 and bf16 with 1 and 2
+/// threads (criterion's "elem/s" is FLOP/s), the reference for the update's fraction of peak.
+fn matmul_peak(c: &mut Criterion) {
+    let n = 2048i64;
+    for threads in [1, 2] {
+        tch::set_num_threads(threads);
+        let mut g = c.benchmark_group("matmul2048");
+        g.sample_size(10).measurement_time(Duration::from_secs(4));
+        g.throughput(Throughput::Elements((2 * n * n * n) as u64));
+        for (name, kind) in [("fp32", Kind::Float), ("bf16", Kind::BFloat16)] {
+            let a = Tensor::randn([n, n], (kind, Device::Cpu));
+            let b = Tensor::randn([n, n], (kind, Device::Cpu));
+            g.bench_function(format!("{name}_t{threads}"), |bch| {
+                bch.iter(|| black_box(a.matmul(&b)))
+            });
+        }
+        g.finish();
+    }
+}
+
 fn acting(c: &mut Criterion) {
     for threads in [1, 2] {
         tch::set_num_threads(threads);
@@ -179,5 +205,5 @@ fn acting(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, updates, acting);
+criterion_group!(benches, matmul_peak, updates, acting);
 criterion_main!(benches);

@@ -153,6 +153,52 @@ fn gradient_routing_pixels_shared_encoder() {
 }
 
 #[test]
+fn gradient_routing_pixels_actor_trunk() {
+    threads();
+    let mut c = small_pixel_cfg();
+    c.actor_trunk = true;
+    let obs = px(9, 20, 20);
+    check_routing(&c, obs);
+    // The actor owns a trunk over the conv features (8 filters x 5 x 5 after the stack).
+    let agent = Agent::new(&c, obs, 1, Device::Cpu, 0).unwrap();
+    let actor = agent
+        .groups()
+        .into_iter()
+        .find(|(n, _)| *n == "actor")
+        .unwrap()
+        .1;
+    let layout = actor.online.layout();
+    let trunk = layout.iter().find(|(n, _)| n == "trunk.linear.weight");
+    assert_eq!(trunk.map(|(_, s)| s.clone()), Some(vec![16, 8 * 5 * 5]));
+    // The actor loss trains that trunk.
+    let trunk_w = |ag: &Agent| {
+        let g = ag
+            .groups()
+            .into_iter()
+            .find(|(n, _)| *n == "actor")
+            .unwrap()
+            .1;
+        let t = g.online.named_tensors("");
+        t.into_iter()
+            .find(|(n, _)| n == "trunk.linear.weight")
+            .unwrap()
+            .1
+            .copy()
+    };
+    let mut agent = agent;
+    let mut rng = AgentRng::new(3);
+    let batch = random_batch(&mut rng, obs, 1, 8);
+    let before = trunk_w(&agent);
+    agent
+        .update_parts(&batch, 0, parts(false, true, false), true)
+        .unwrap();
+    assert!(!same(&before, &trunk_w(&agent)), "actor trunk did not move");
+    // It does not combine with separate encoders.
+    c.separate_encoders = true;
+    assert!(Agent::new(&c, obs, 1, Device::Cpu, 0).is_err());
+}
+
+#[test]
 fn gradient_routing_pixels_separate_encoders_batch_norm() {
     threads();
     let mut c = small_pixel_cfg();
@@ -504,6 +550,9 @@ fn roundtrip(cfg: &AgentConfig, obs: ObsShape) {
 fn checkpoint_roundtrip_is_bit_identical() {
     threads();
     roundtrip(&small_pixel_cfg(), px(9, 20, 20));
+    let mut drq = small_pixel_cfg();
+    drq.actor_trunk = true;
+    roundtrip(&drq, px(9, 20, 20));
     let mut paper = AgentConfig::preset("paper", true).unwrap();
     paper.hidden = vec![16, 16];
     roundtrip(&paper, px(9, 16, 16));

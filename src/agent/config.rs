@@ -127,6 +127,11 @@ pub struct AgentConfig {
     /// Width of the Linear + LayerNorm + tanh trunk after the conv layers (DrQ-v2); 0 = no trunk,
     /// the flattened conv features feed the MLPs directly (paper).
     pub trunk_dim: usize,
+    /// Pixels with a trunk: the actor gets its own Linear + LayerNorm + tanh trunk, trained by
+    /// the actor loss, over the detached conv features (DrQ-v2). `false`: the actor reads the
+    /// critic's trunk output, detached (SAC-AE, DrQ). Ignored for state and without a trunk;
+    /// not combinable with `separate_encoders` (whose actor encoder has its own trunk already).
+    pub actor_trunk: bool,
     /// Pixel value range inside the encoder.
     pub pixel_range: PixelRange,
     /// Run the conv encoder in channels-last (NHWC) memory layout, which oneDNN prefers on CPU
@@ -249,6 +254,7 @@ impl AgentConfig {
             conv_kernel: 3,
             conv_strides: vec![2, 1, 1],
             trunk_dim: 0,
+            actor_trunk: false,
             pixel_range: PixelRange::ZeroOne,
             channels_last: true,
             final_layer_init: if pixels { 3e-4 } else { 3e-3 },
@@ -297,6 +303,7 @@ impl AgentConfig {
             conv_kernel: 3,
             conv_strides: vec![2, 1, 1],
             trunk_dim: 50,
+            actor_trunk: false,
             pixel_range: PixelRange::Centered,
             channels_last: true,
             final_layer_init: 0.0,
@@ -364,6 +371,12 @@ impl AgentConfig {
         }
         if self.conv_filters == 0 || self.conv_kernel == 0 {
             return bad("conv_filters and conv_kernel must be > 0".into());
+        }
+        if self.actor_trunk && self.separate_encoders {
+            return bad(
+                "actor_trunk and separate_encoders do not combine (the actor's own encoder already has its trunk)"
+                    .into(),
+            );
         }
         if self.policy_delay == 0 {
             return bad("policy_delay must be >= 1".into());

@@ -18,6 +18,7 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod flops;
 pub mod networks;
 pub mod noise;
 pub mod optim;
@@ -230,6 +231,8 @@ pub struct Agent {
     actor_enc: Option<Group>,
     actor_g: Group,
     compute_kind: Kind,
+    /// The actor has its own trunk and reads the (detached) conv features.
+    actor_trunk: bool,
     rng: AgentRng,
     ou: OuNoise,
     updates: u64,
@@ -345,8 +348,16 @@ impl Agent {
             None
         };
 
+        // The DrQ-v2 actor (own trunk over the conv features) only exists where the encoder
+        // has a trunk: pixels with trunk_dim > 0.
+        let actor_trunk = cfg.actor_trunk && obs.is_pixels() && cfg.trunk_dim > 0;
         let mut ba = Builder::default();
-        let actor = Mlp::actor(cfg, feat, a, &mut ba, ck);
+        let actor = if actor_trunk {
+            let t = cfg.trunk_dim as i64;
+            Mlp::actor(cfg, encoder.conv_dim(), a, Some(t), &mut ba, ck)
+        } else {
+            Mlp::actor(cfg, feat, a, None, &mut ba, ck)
+        };
         let actor_g = Group::new(ba.build(&mut rng, device), cfg.actor_lr, cfg, 0.0);
 
         Ok(Agent {
@@ -362,6 +373,7 @@ impl Agent {
             actor_enc,
             actor_g,
             compute_kind: ck,
+            actor_trunk,
             rng,
             ou: OuNoise::new(action_dim, cfg.ou_theta, cfg.ou_sigma, cfg.ou_dt),
             updates: 0,
@@ -476,7 +488,7 @@ impl Agent {
         let x = self.obs_tensor(obs_u8, obs_f32, 1)?;
         let mu = tch::no_grad(|| {
             let enc = self.actor_enc.as_ref().unwrap_or(&self.enc);
-            let f = self.encoder.forward(&enc.online, &x, false);
+            let f = self.actor_input(self.encoder.forward_both(&enc.online, &x, false));
             self.actor.forward(&self.actor_g.online, &f, None, false)
         });
         let mu: Vec<f32> = Vec::try_from(mu.to_device(Device::Cpu).view([-1]))?;
@@ -497,6 +509,11 @@ impl Agent {
         }
         out.iter_mut().for_each(|a| *a = a.clamp(-1.0, 1.0));
         Ok(out)
+    }
+
+    /// What the actor reads out of `(conv features, features)`.
+    fn actor_input(&self, (conv, feat): (Tensor, Tensor)) -> Tensor {
+        if self.actor_trunk { conv } else { feat }
     }
 
     /// The Gaussian exploration std at `step` (the schedule; also used for target smoothing
@@ -645,10 +662,12 @@ impl Agent {
     /// `y = reward_scale * r + discount * min_i Q'_i(s', clamp(mu'(s') + noise))`, no graph.
     fn target_of(&self, p: &Prepared) -> Tensor {
         tch::no_grad(|| {
-            let nf = self.encoder.forward(&self.enc.target, &p.next_obs, false);
+            let (nconv, nf) = self
+                .encoder
+                .forward_both(&self.enc.target, &p.next_obs, false);
             let nfa = match &self.actor_enc {
                 Some(g) => self.encoder.forward(&g.target, &p.next_obs, false),
-                None => nf.shallow_clone(),
+                None => self.actor_input((nconv, nf.shallow_clone())),
             };
             let mut na = self.actor.forward(&self.actor_g.target, &nfa, None, false);
             if let Some(t) = &p.target_noise {
@@ -713,12 +732,12 @@ impl Agent {
         let dev = self.device;
         let mut closs = None;
         let mut q_mean = None;
-        // Features of obs from the critic's encoder, computed once and reused (detached) by
-        // the actor loss.
+        // Features of obs from the critic's encoder (conv output, trunk output), computed once
+        // and reused (detached) by the actor loss.
         let mut feat = None;
         if parts.critic {
             let y = self.target_of(&p);
-            let f = self.encoder.forward(&self.enc.online, &p.obs, true);
+            let (conv, f) = self.encoder.forward_both(&self.enc.online, &p.obs, true);
             let qs = self.critic.all(&self.critic_g.online, &f, &p.action, true);
             let mut loss = qs[0].mse_loss(&y, tch::Reduction::Mean);
             for q in &qs[1..] {
@@ -731,19 +750,19 @@ impl Agent {
             self.enc.step(ge);
             self.critic_g.step(gc);
             closs = Some(loss.detach());
-            feat = Some(f.detach());
+            feat = Some((conv.detach(), f.detach()));
         }
         self.updates += 1;
 
         let mut aloss = None;
         if parts.actor {
-            let fd = match feat {
+            let (conv, fd) = match feat {
                 Some(f) => f,
-                None => tch::no_grad(|| self.encoder.forward(&self.enc.online, &p.obs, true)),
+                None => tch::no_grad(|| self.encoder.forward_both(&self.enc.online, &p.obs, true)),
             };
             let fa = match &self.actor_enc {
                 Some(g) => self.encoder.forward(&g.online, &p.obs, true),
-                None => fd.shallow_clone(),
+                None => self.actor_input((conv, fd.shallow_clone())),
             };
             let mu = self.actor.forward(&self.actor_g.online, &fa, None, true);
             let q = self.critic.q1(&self.critic_g.online, &fd, &mu, true);

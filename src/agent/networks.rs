@@ -73,6 +73,39 @@ fn apply_bn(ps: &ParamSet, n: Bn, x: &Tensor, train: bool) -> Tensor {
     )
 }
 
+/// A Linear + LayerNorm + tanh trunk (DrQ-v2): linear, LayerNorm weight, LayerNorm bias.
+#[derive(Clone, Copy, Debug)]
+pub struct Trunk {
+    lin: Lin,
+    ln_w: usize,
+    ln_b: usize,
+}
+
+impl Trunk {
+    fn build(b: &mut Builder, prefix: &str, flat: i64, t: i64) -> Trunk {
+        Trunk {
+            lin: lin(b, &format!("{prefix}trunk.linear"), flat, t, None),
+            ln_w: b.param(&format!("{prefix}trunk.ln.weight"), &[t], Init::Const(1.0)),
+            ln_b: b.param(&format!("{prefix}trunk.ln.bias"), &[t], Init::Const(0.0)),
+        }
+    }
+
+    /// The matmul in the compute kind, LayerNorm and tanh in fp32.
+    fn forward(&self, ps: &ParamSet, x: &Tensor, ck: Kind) -> Tensor {
+        let t = ps.views[self.ln_w].size()[0];
+        apply_lin(ps, self.lin, x, ck)
+            .to_kind(Kind::Float)
+            .layer_norm(
+                [t],
+                Some(&ps.views[self.ln_w]),
+                Some(&ps.views[self.ln_b]),
+                LN_EPS,
+                true,
+            )
+            .tanh()
+    }
+}
+
 /// Pixel conv encoder or the state pass-through.
 #[derive(Clone, Debug)]
 pub enum Encoder {
@@ -82,8 +115,10 @@ pub enum Encoder {
         convs: Vec<(Lin, Option<Bn>)>,
         /// Stride per conv layer.
         strides: Vec<i64>,
-        /// Linear, LayerNorm weight, LayerNorm bias.
-        trunk: Option<(Lin, usize, usize)>,
+        /// The critic's trunk (the encoder's output layer); `None` without a trunk.
+        trunk: Option<Trunk>,
+        /// Width of the flattened conv features.
+        conv_dim: i64,
         /// Pixels in [-0.5, 0.5] instead of [0, 1].
         centered: bool,
         /// NHWC memory layout for the convs.
@@ -137,10 +172,7 @@ impl Encoder {
                 let flat = c * h * w;
                 let (trunk, out_dim) = if cfg.trunk_dim > 0 {
                     let t = cfg.trunk_dim as i64;
-                    let l = lin(b, "trunk.linear", flat, t, None);
-                    let lw = b.param("trunk.ln.weight", &[t], Init::Const(1.0));
-                    let lb = b.param("trunk.ln.bias", &[t], Init::Const(0.0));
-                    (Some((l, lw, lb)), t)
+                    (Some(Trunk::build(b, "", flat, t)), t)
                 } else {
                     (None, flat)
                 };
@@ -148,6 +180,7 @@ impl Encoder {
                     convs,
                     strides: cfg.conv_strides.iter().map(|&s| s as i64).collect(),
                     trunk,
+                    conv_dim: flat,
                     centered: cfg.pixel_range == PixelRange::Centered,
                     channels_last: cfg.channels_last,
                     ck,
@@ -162,6 +195,14 @@ impl Encoder {
     pub fn out_dim(&self) -> i64 {
         match self {
             Encoder::Pixels { out_dim, .. } => *out_dim,
+            Encoder::State { dim, .. } => *dim,
+        }
+    }
+
+    /// Width of the features before the trunk (the flattened conv output; state: its width).
+    pub fn conv_dim(&self) -> i64 {
+        match self {
+            Encoder::Pixels { conv_dim, .. } => *conv_dim,
             Encoder::State { dim, .. } => *dim,
         }
     }
@@ -183,11 +224,20 @@ impl Encoder {
     /// conv(x, w/255)`, and the -0.5 shift becomes a bias term since there is no padding), which
     /// saves a pass over the largest tensor of the update. State: `x` is f32 (B, dim).
     pub fn forward(&self, ps: &ParamSet, x: &Tensor, train: bool) -> Tensor {
+        self.forward_both(ps, x, train).1
+    }
+
+    /// `(conv features, features)`: the flattened conv output (before the trunk) and the
+    /// encoder's output (after the trunk; the same tensor without one, or for state).
+    pub fn forward_both(&self, ps: &ParamSet, x: &Tensor, train: bool) -> (Tensor, Tensor) {
         match self {
-            Encoder::State { bn, .. } => match bn {
-                Some(n) => apply_bn(ps, *n, x, train),
-                None => x.shallow_clone(),
-            },
+            Encoder::State { bn, .. } => {
+                let f = match bn {
+                    Some(n) => apply_bn(ps, *n, x, train),
+                    None => x.shallow_clone(),
+                };
+                (f.shallow_clone(), f)
+            }
             Encoder::Pixels {
                 convs,
                 strides,
@@ -230,22 +280,14 @@ impl Encoder {
                     }
                     h = h.relu();
                 }
-                let mut h = h.flatten(1, -1);
-                if let Some((l, lw, lb)) = trunk {
-                    let t = ps.views[*lw].size()[0];
-                    // LayerNorm and tanh in fp32.
-                    h = apply_lin(ps, *l, &h, ck)
-                        .to_kind(Kind::Float)
-                        .layer_norm(
-                            [t],
-                            Some(&ps.views[*lw]),
-                            Some(&ps.views[*lb]),
-                            LN_EPS,
-                            true,
-                        )
-                        .tanh();
+                let conv = h.flatten(1, -1);
+                match trunk {
+                    Some(t) => {
+                        let f = t.forward(ps, &conv, ck);
+                        (conv, f)
+                    }
+                    None => (conv.shallow_clone(), conv),
                 }
-                h
             }
         }
     }
@@ -255,6 +297,8 @@ impl Encoder {
 /// action) concatenated at the input of layer `join`.
 #[derive(Clone, Debug)]
 pub struct Mlp {
+    /// Own Linear + LayerNorm + tanh trunk at the input (the DrQ-v2 actor).
+    trunk: Option<Trunk>,
     layers: Vec<(Lin, Option<Bn>)>,
     out: Lin,
     join: Option<usize>,
@@ -264,15 +308,21 @@ pub struct Mlp {
 
 impl Mlp {
     /// The actor: features -> hidden -> action_dim, tanh. BN after every hidden layer when
-    /// `cfg.batch_norm`.
+    /// `cfg.batch_norm`. With `trunk = Some(t)` the actor starts with its own Linear(in_dim,
+    /// t) + LayerNorm + tanh trunk (the DrQ-v2 actor, reading the detached conv features).
     pub fn actor(
         cfg: &AgentConfig,
         in_dim: i64,
         action_dim: i64,
+        trunk: Option<i64>,
         b: &mut Builder,
         ck: Kind,
     ) -> Mlp {
-        Self::build(cfg, in_dim, action_dim, None, true, b, "", ck)
+        let trunk = trunk.map(|t| (Trunk::build(b, "", in_dim, t), t));
+        let in_dim = trunk.map_or(in_dim, |(_, t)| t);
+        let mut m = Self::build(cfg, in_dim, action_dim, None, true, b, "", ck);
+        m.trunk = trunk.map(|(t, _)| t);
+        m
     }
 
     /// A critic head named `prefix`: (features, action) -> hidden -> 1, the action joining at
@@ -327,6 +377,7 @@ impl Mlp {
         let fi = (cfg.final_layer_init > 0.0).then_some(cfg.final_layer_init);
         let out = lin(b, &format!("{prefix}out"), d, out_dim, fi);
         Mlp {
+            trunk: None,
             layers,
             out,
             join: join.map(|(j, _)| j),
@@ -343,7 +394,10 @@ impl Mlp {
         extra: Option<&Tensor>,
         train: bool,
     ) -> Tensor {
-        let mut h = x.shallow_clone();
+        let mut h = match &self.trunk {
+            Some(t) => t.forward(ps, x, self.ck),
+            None => x.shallow_clone(),
+        };
         for (i, (l, n)) in self.layers.iter().enumerate() {
             if let (Some(j), Some(a)) = (self.join, extra)
                 && j == i

@@ -1,0 +1,178 @@
+//! Floating-point work of one update, counted from the architecture (convolutions and matrix
+//! products only; element-wise ops, Adam and the soft updates are memory-bound and left out).
+//!
+//! Convention: one multiply-add = 2 FLOPs. A layer's backward pass costs twice its forward
+//! (gradient of the input and of the weights) when both are needed, once when only one is:
+//! the first conv layer needs no input gradient (its input is data), and in the actor loss the
+//! critic is only differentiated with respect to its input (the action), not its weights.
+//! This is the usual count behind "fraction of peak" figures; it lets
+//! `cargo bench --bench update` print achieved GFLOP/s next to the matrix-product peak.
+
+use super::ObsShape;
+use super::config::AgentConfig;
+
+/// Multiply-adds per sample of the networks' forward passes.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Macs {
+    /// The encoder (all conv layers and the trunk); 0 for state.
+    pub encoder: f64,
+    /// The first conv layer alone (its backward needs no input gradient).
+    pub first_conv: f64,
+    /// The actor MLP (with its own trunk, if `actor_trunk`).
+    pub actor: f64,
+    /// One critic head.
+    pub critic_head: f64,
+}
+
+/// Forward multiply-adds per sample of each network of an agent with `cfg` on `obs`.
+pub fn macs(cfg: &AgentConfig, obs: ObsShape, action_dim: usize) -> Macs {
+    // (encoder, first conv, encoder output width, the DrQ-v2 actor trunk's multiply-adds)
+    let (encoder, first_conv, feat, actor_trunk) = match obs {
+        ObsShape::State { dim } => (0.0, 0.0, dim as f64, 0.0),
+        ObsShape::Pixels {
+            channels,
+            height,
+            width,
+        } => {
+            let k = cfg.conv_kernel as f64;
+            let f = cfg.conv_filters as f64;
+            let (mut c, mut h, mut w) = (channels as f64, height as i64, width as i64);
+            let (mut total, mut first) = (0.0, 0.0);
+            for (i, &s) in cfg.conv_strides.iter().enumerate() {
+                let kk = cfg.conv_kernel as i64;
+                h = (h - kk) / s as i64 + 1;
+                w = (w - kk) / s as i64 + 1;
+                let m = (h * w) as f64 * f * c * k * k;
+                if i == 0 {
+                    first = m;
+                }
+                total += m;
+                c = f;
+            }
+            let flat = c * (h * w) as f64;
+            if cfg.trunk_dim > 0 {
+                let t = cfg.trunk_dim as f64;
+                total += flat * t;
+                let at = if cfg.actor_trunk { flat * t } else { 0.0 };
+                (total, first, t, at)
+            } else {
+                (total, first, flat, 0.0)
+            }
+        }
+    };
+    let mlp = |input: f64, extra_at: Option<usize>, out: f64| {
+        let mut d = input;
+        let mut m = 0.0;
+        for (i, &h) in cfg.hidden.iter().enumerate() {
+            if extra_at == Some(i) {
+                d += action_dim as f64;
+            }
+            m += d * h as f64;
+            d = h as f64;
+        }
+        m + d * out
+    };
+    Macs {
+        encoder,
+        first_conv,
+        actor: actor_trunk + mlp(feat, None, action_dim as f64),
+        critic_head: mlp(feat, Some(cfg.critic_action_layer), 1.0),
+    }
+}
+
+/// FLOPs of one update at batch size `batch` (critic step, actor step, target pass), averaged
+/// over `policy_delay` (the actor step runs on one update in `policy_delay`).
+pub fn update_flops(cfg: &AgentConfig, obs: ObsShape, action_dim: usize, batch: usize) -> f64 {
+    let m = macs(cfg, obs, action_dim);
+    let heads = if cfg.twin_critics { 2.0 } else { 1.0 };
+    // Encoder backward: 2x forward, but 1x for the first conv (weights only).
+    let enc_train = m.encoder + 2.0 * m.encoder - m.first_conv;
+    // Target pass: target encoder(s), target actor, every target critic head.
+    let separate = if cfg.separate_encoders { 2.0 } else { 1.0 };
+    let target = separate * m.encoder + m.actor + heads * m.critic_head;
+    // Critic step: online encoder and heads, forward and backward.
+    let critic = enc_train + heads * 3.0 * m.critic_head;
+    // Actor step: actor forward + backward, Q1 forward + input-gradient backward; with
+    // separate encoders the actor's encoder is trained too (with the shared one the actor
+    // reuses the critic step's detached features).
+    let actor_enc = if cfg.separate_encoders {
+        enc_train
+    } else {
+        0.0
+    };
+    let actor = 3.0 * m.actor + 2.0 * m.critic_head + actor_enc;
+    let per_sample = target + critic + actor / cfg.policy_delay.max(1) as f64;
+    2.0 * per_sample * batch as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_a_small_network_by_hand() {
+        let mut c = AgentConfig::preset("default", true).unwrap();
+        c.conv_strides = vec![2, 1];
+        c.conv_filters = 4;
+        c.conv_kernel = 3;
+        c.trunk_dim = 10;
+        c.hidden = vec![8, 6];
+        c.critic_action_layer = 0;
+        c.twin_critics = false;
+        c.separate_encoders = false;
+        c.policy_delay = 1;
+        let obs = ObsShape::Pixels {
+            channels: 3,
+            height: 9,
+            width: 9,
+        };
+        let m = macs(&c, obs, 2);
+        // conv0: 9x9 -> 4x4, 4 filters over 3x3x3: 16*4*27 = 1728
+        // conv1: 4x4 -> 2x2, 4 filters over 4x3x3: 4*4*36 = 576; trunk 16 -> 10: 160
+        assert_eq!(m.first_conv, 1728.0);
+        assert_eq!(m.encoder, 1728.0 + 576.0 + 160.0);
+        // actor 10 -> 8 -> 6 -> 2: 80 + 48 + 12; critic (10 + 2) -> 8 -> 6 -> 1: 96 + 48 + 6
+        assert_eq!(m.actor, 140.0);
+        assert_eq!(m.critic_head, 150.0);
+        let e = m.encoder;
+        let want = 2.0
+            * 4.0
+            * ((e + 140.0 + 150.0) + (3.0 * e - 1728.0 + 3.0 * 150.0) + (3.0 * 140.0 + 300.0));
+        assert_eq!(update_flops(&c, obs, 2, 4), want);
+        // Twin critics add a head to the target, critic forward and backward.
+        c.twin_critics = true;
+        assert_eq!(
+            update_flops(&c, obs, 2, 4) - want,
+            2.0 * 4.0 * (150.0 + 3.0 * 150.0)
+        );
+        // The DrQ-v2 actor adds its own trunk (16 -> 10) to the actor's forward.
+        c.actor_trunk = true;
+        assert_eq!(macs(&c, obs, 2).actor, 140.0 + 160.0);
+    }
+
+    #[test]
+    fn the_default_pixel_update_is_about_ten_gflop_at_batch_64() {
+        // 3 convs on 9x64x64: 31*31*32*81 + 29*29*32*288 + 27*27*32*288 multiply-adds.
+        let c = AgentConfig::preset("default", true).unwrap();
+        let obs = ObsShape::Pixels {
+            channels: 9,
+            height: 64,
+            width: 64,
+        };
+        let m = macs(&c, obs, 1);
+        let convs =
+            31.0 * 31.0 * 32.0 * 81.0 + 29.0 * 29.0 * 32.0 * 288.0 + 27.0 * 27.0 * 32.0 * 288.0;
+        assert_eq!(m.encoder, convs + 32.0 * 27.0 * 27.0 * 50.0);
+        let g = update_flops(&c, obs, 1, 64) / 1e9;
+        assert!((8.0..12.0).contains(&g), "{g} GFLOP");
+    }
+
+    #[test]
+    fn state_agents_have_no_encoder_work() {
+        let c = AgentConfig::preset("default", false).unwrap();
+        let m = macs(&c, ObsShape::State { dim: 5 }, 1);
+        assert_eq!((m.encoder, m.first_conv), (0.0, 0.0));
+        // 5 -> 400 -> (400 + 1) -> 300 -> 1
+        assert_eq!(m.critic_head, 5.0 * 400.0 + 401.0 * 300.0 + 300.0);
+    }
+}
