@@ -15,6 +15,10 @@ py=${2:-/tmp/peer-venv/bin/python}
 [ -x "$py" ] || { echo "no peer python at $py (run $peers/setup-peers.sh)" >&2; exit 2; }
 out=${CARGO_TARGET_DIR:-target}
 echo "## $(date -u) | $(lscpu | sed -n 's/^Model name: *//p') | $(nproc) cores | load: $(cut -d' ' -f1-3 /proc/loadavg)"
+echo "## env: dm_control (64x64 render per agent step) and ddpg-pixels (cargo bench --bench env)"
+MUJOCO_GL=egl "$py" "$peers/dmc_env_fps.py" --fast-visuals
+MUJOCO_GL=egl "$py" "$peers/dmc_env_fps.py" --steps 300
+cargo bench --bench env -- 'pixels64_agent_step|render64' 2>&1 | grep -E "^env|time:|thrpt:" | grep -v "%"
 echo "## PyTorch update (torch_update.py THREADS KIND BATCH)"
 for args in "2 pixel 64" "2 pixel 256" "1 pixel 64" "2 lowdim 64" "1 lowdim 64"; do
   "$py" "$peers/torch_update.py" $args
