@@ -749,3 +749,43 @@ fn layouts_and_precisions_agree() {
         }
     }
 }
+
+/// With a critic that prefers ever larger actions (reward = action, no bootstrap), the plain
+/// actor loss drives the tanh into deep saturation; the pre-tanh penalty stops it at a few
+/// units, where the policy can still move.
+#[test]
+fn pre_tanh_penalty_keeps_the_actor_out_of_saturation() {
+    threads();
+    let obs = ObsShape::State { dim: 5 };
+    let run = |l2: f64| -> f32 {
+        let mut c = AgentConfig::preset("default", false).unwrap();
+        c.hidden = vec![32, 32];
+        c.actor_pre_tanh_l2 = l2;
+        c.actor_lr = 1e-2;
+        c.critic_lr = 1e-3;
+        let mut agent = Agent::new(&c, obs, 1, Device::Cpu, 0).unwrap();
+        let mut rng = AgentRng::new(5);
+        let mut b = random_batch(&mut rng, obs, 1, 64);
+        b.reward = b.action.clone();
+        b.discount = vec![0.0; 64];
+        for _ in 0..300 {
+            agent
+                .update_parts(&b, 0, parts(true, false, false), false)
+                .unwrap();
+        }
+        for _ in 0..500 {
+            agent
+                .update_parts(&b, 0, parts(false, true, false), false)
+                .unwrap();
+        }
+        let pre = agent.actor_pre_tanh(None, Some(&b.obs_f32), 64).unwrap();
+        pre.iter().map(|p| p.abs()).sum::<f32>() / pre.len() as f32
+    };
+    let (free, reg) = (run(0.0), run(1e-3));
+    eprintln!("mean |pre-tanh|: no penalty {free}, penalty 1e-3 {reg}");
+    assert!(
+        free > 7.0,
+        "the unregularised actor did not saturate: {free}"
+    );
+    assert!(reg > 1.5 && reg < 5.0, "regularised actor at {reg}");
+}

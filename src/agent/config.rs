@@ -95,6 +95,11 @@ pub struct AgentConfig {
     pub critic_weight_decay: f64,
     /// Soft target update rate: `theta' <- tau * theta + (1 - tau) * theta'`.
     pub tau: f64,
+    /// Weight of `mean(pre^2)` added to the actor loss, `pre` the actor's output before its
+    /// tanh (SAC v1's mean regulariser, 1e-3). It only matters where the tanh saturates: there
+    /// `dQ/da * (1 - mu^2)` vanishes, Adam's normalisation keeps stepping the actor outwards, and
+    /// the policy can stick at an action bound; the penalty pulls it back. 0 = off (paper).
+    pub actor_pre_tanh_l2: f64,
     /// Multiplier applied to the replay's (n-step summed) raw reward in the TD target.
     pub reward_scale: f64,
     /// Actor (and target) updates happen every `policy_delay` critic updates (TD3: 2; 1 = DDPG).
@@ -237,6 +242,7 @@ impl AgentConfig {
             adam_eps: 1e-8,
             critic_weight_decay: 1e-2,
             tau: 1e-3,
+            actor_pre_tanh_l2: 0.0,
             reward_scale: if pixels { 0.1 } else { 1.0 },
             policy_delay: 1,
             gamma: 0.99,
@@ -286,6 +292,7 @@ impl AgentConfig {
             adam_eps: 1e-8,
             critic_weight_decay: 0.0,
             tau: 0.01,
+            actor_pre_tanh_l2: 1e-3,
             reward_scale: if pixels { 0.1 } else { 1.0 },
             policy_delay: 1,
             gamma: 0.99,
@@ -383,6 +390,12 @@ impl AgentConfig {
         }
         if self.n_step == 0 || self.batch_size == 0 {
             return bad("n_step and batch_size must be >= 1".into());
+        }
+        if !(self.actor_pre_tanh_l2 >= 0.0 && self.actor_pre_tanh_l2.is_finite()) {
+            return bad(format!(
+                "actor_pre_tanh_l2 must be a finite number >= 0, got {}",
+                self.actor_pre_tanh_l2
+            ));
         }
         if self.final_layer_init < 0.0 || self.target_noise < 0.0 || self.target_noise_clip < 0.0 {
             return bad("final_layer_init, target_noise and target_noise_clip must be >= 0".into());

@@ -682,6 +682,24 @@ impl Agent {
         })
     }
 
+    /// The actor's output before its tanh for `n` observations (online networks, evaluation
+    /// mode): how deep in saturation the policy is. For tests and diagnostics.
+    pub fn actor_pre_tanh(
+        &self,
+        obs_u8: Option<&[u8]>,
+        obs_f32: Option<&[f32]>,
+        n: usize,
+    ) -> Result<Vec<f32>, AgentError> {
+        let x = self.obs_tensor(obs_u8, obs_f32, n)?;
+        let pre = tch::no_grad(|| {
+            let enc = self.actor_enc.as_ref().unwrap_or(&self.enc);
+            let f = self.actor_input(self.encoder.forward_both(&enc.online, &x, false));
+            self.actor
+                .forward_pre(&self.actor_g.online, &f, None, false)
+        });
+        Ok(Vec::try_from(pre.to_device(Device::Cpu).view([-1]))?)
+    }
+
     /// The TD targets the next update would regress on (one per sample; consumes RNG draws
     /// like an update does). For tests and diagnostics.
     pub fn td_target(&mut self, batch: &Batch, step: u64) -> Result<Vec<f32>, AgentError> {
@@ -764,9 +782,18 @@ impl Agent {
                 Some(g) => self.encoder.forward(&g.online, &p.obs, true),
                 None => self.actor_input((conv, fd.shallow_clone())),
             };
-            let mu = self.actor.forward(&self.actor_g.online, &fa, None, true);
+            let pre = self
+                .actor
+                .forward_pre(&self.actor_g.online, &fa, None, true);
+            let mu = pre.tanh();
             let q = self.critic.q1(&self.critic_g.online, &fd, &mu, true);
-            let loss = -q.mean(Kind::Float);
+            let mut loss = -q.mean(Kind::Float);
+            if self.cfg.actor_pre_tanh_l2 > 0.0 {
+                // Keeps the tanh out of deep saturation, where dQ/da * (1 - mu^2) vanishes but
+                // Adam's normalisation still steps the actor further out (SAC v1's 1e-3 mean
+                // regulariser on the pre-tanh mean).
+                loss += pre.square().mean(Kind::Float) * self.cfg.actor_pre_tanh_l2;
+            }
             match &mut self.actor_enc {
                 Some(ae) => {
                     let mut g = ParamSet::flat_grad_of(&loss, &[&ae.online, &self.actor_g.online])

@@ -394,6 +394,18 @@ impl Mlp {
         extra: Option<&Tensor>,
         train: bool,
     ) -> Tensor {
+        let y = self.forward_pre(ps, x, extra, train);
+        if self.tanh { y.tanh() } else { y }
+    }
+
+    /// The output before the final tanh (the actor's pre-activation), in fp32.
+    pub fn forward_pre(
+        &self,
+        ps: &ParamSet,
+        x: &Tensor,
+        extra: Option<&Tensor>,
+        train: bool,
+    ) -> Tensor {
         let mut h = match &self.trunk {
             Some(t) => t.forward(ps, x, self.ck),
             None => x.shallow_clone(),
@@ -411,8 +423,7 @@ impl Mlp {
             h = h.relu();
         }
         // Outputs (actions, Q values) in fp32.
-        let y = apply_lin(ps, self.out, &h, self.ck).to_kind(Kind::Float);
-        if self.tanh { y.tanh() } else { y }
+        apply_lin(ps, self.out, &h, self.ck).to_kind(Kind::Float)
     }
 }
 
