@@ -406,6 +406,59 @@ pub fn value_at(group: &Group, step: u64) -> Option<(f64, f64, usize)> {
     ))
 }
 
+/// A comparison group's name: `obs / preset`, plus every agent or env setting that differs
+/// from the preset (e.g. `pixels / default (agent.precision=fp32)`), so that modified runs are
+/// never averaged with the preset's.
+pub fn group_label(cfg: &crate::train::config::TrainConfig) -> String {
+    let base = format!(
+        "{} / {}",
+        format!("{:?}", cfg.env.obs).to_lowercase(),
+        cfg.preset
+    );
+    let Ok(preset) =
+        crate::train::config::TrainConfig::preset(&cfg.preset, &cfg.env.task, cfg.env.obs)
+    else {
+        return base;
+    };
+    let mut changed = Vec::new();
+    let sections = [
+        (
+            "agent",
+            serde_json::to_value(&cfg.agent),
+            serde_json::to_value(&preset.agent),
+        ),
+        (
+            "env",
+            serde_json::to_value(&cfg.env),
+            serde_json::to_value(&preset.env),
+        ),
+    ];
+    for (name, got, want) in sections {
+        let (Ok(serde_json::Value::Object(got)), Ok(serde_json::Value::Object(want))) = (got, want)
+        else {
+            continue;
+        };
+        for (k, v) in &got {
+            // The GL back end changes how frames are made, not what is learned.
+            if name == "env" && k == "gl" {
+                continue;
+            }
+            if want.get(k) != Some(v) {
+                let v = v
+                    .as_str()
+                    .map(str::to_string)
+                    .unwrap_or_else(|| v.to_string());
+                changed.push(format!("{name}.{k}={v}"));
+            }
+        }
+    }
+    if changed.is_empty() {
+        base
+    } else {
+        format!("{base} ({})", changed.join(", "))
+    }
+}
+
 /// `ddpg-pixels compare`.
 pub fn compare(
     runs: &[PathBuf],
@@ -421,11 +474,7 @@ pub fn compare(
         let summary: Option<Summary> = std::fs::read(run.join("summary.json"))
             .ok()
             .and_then(|b| serde_json::from_slice(&b).ok());
-        let label = format!(
-            "{} / {}",
-            format!("{:?}", cfg.env.obs).to_lowercase(),
-            cfg.preset
-        );
+        let label = group_label(&cfg);
         groups
             .entry(label.clone())
             .or_insert_with(|| Group {
@@ -593,4 +642,32 @@ pub fn read_anchor(path: &Path) -> Result<Vec<Curve>, CliError> {
                 .collect(),
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::config::TrainConfig;
+
+    #[test]
+    fn group_labels_name_what_differs_from_the_preset() {
+        let mut c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::Pixels).unwrap();
+        assert_eq!(group_label(&c), "pixels / default");
+        // Seeds, lengths and threads do not change the group; nor does the GL back end.
+        c.seed = 7;
+        c.steps = 5;
+        c.threads = 1;
+        c.env.gl = GlChoice::Osmesa;
+        assert_eq!(group_label(&c), "pixels / default");
+        c.agent.precision = crate::agent::Precision::Fp32;
+        c.agent.augment = false;
+        assert_eq!(
+            group_label(&c),
+            "pixels / default (agent.augment=false, agent.precision=fp32)"
+        );
+        c.env.action_repeat = 4;
+        assert!(group_label(&c).ends_with("env.action_repeat=4)"));
+        let s = TrainConfig::preset("paper", "cartpole_swingup", ObsMode::State).unwrap();
+        assert_eq!(group_label(&s), "state / paper");
+    }
 }
