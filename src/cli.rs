@@ -225,7 +225,7 @@ pub fn locate_checkpoint(arg: &Path, which: &str) -> Result<(PathBuf, PathBuf), 
 
 fn load_agent(run: &Path, ck: &Path, cfg: &TrainConfig, env: &Env) -> Result<Agent, CliError> {
     let device = parse_device(&cfg.device).map_err(|e| CliError::Input(e.to_string()))?;
-    let shape = crate::train::obs_shape(env.observation_spec());
+    let shape = env.observation_spec();
     let mut agent = Agent::new(&cfg.agent, shape, env.action_spec().dim, device, cfg.seed)
         .map_err(|e| CliError::Input(format!("{}: {e}", run.display())))?;
     agent

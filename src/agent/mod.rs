@@ -65,43 +65,9 @@ pub enum AgentError {
     Torch(#[from] tch::TchError),
 }
 
-/// What the agent observes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum ObsShape {
-    /// Stacked frames, u8, channel-first (channels = 3 * frames).
-    Pixels {
-        /// Channels (9 for 3 RGB frames).
-        channels: usize,
-        /// Image height.
-        height: usize,
-        /// Image width.
-        width: usize,
-    },
-    /// A state vector, f32.
-    State {
-        /// Its length (5 for cartpole).
-        dim: usize,
-    },
-}
-
-impl ObsShape {
-    /// Numbers per observation.
-    pub fn numel(&self) -> usize {
-        match *self {
-            ObsShape::Pixels {
-                channels,
-                height,
-                width,
-            } => channels * height * width,
-            ObsShape::State { dim } => dim,
-        }
-    }
-
-    /// True for pixels.
-    pub fn is_pixels(&self) -> bool {
-        matches!(self, ObsShape::Pixels { .. })
-    }
-}
+/// What the agent observes: the env's observation spec (stacked u8 frames, channel-first, or
+/// an f32 state vector), so that an env's spec is the agent's input shape as it is.
+pub use crate::env::ObservationSpec as ObsShape;
 
 /// Losses and mean Q of one update (NaN where not fetched or not computed this update).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]

@@ -148,8 +148,8 @@ impl Default for EnvConfig {
     }
 }
 
-/// Shape of observations.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Shape of observations (also the agent's input shape, `agent::ObsShape`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ObservationSpec {
     /// `channels x height x width` u8, channel-first, oldest frame first.
     Pixels {
@@ -165,6 +165,25 @@ pub enum ObservationSpec {
         /// Length.
         dim: usize,
     },
+}
+
+impl ObservationSpec {
+    /// Numbers per observation (`channels * height * width`, or `dim`).
+    pub fn numel(&self) -> usize {
+        match *self {
+            ObservationSpec::Pixels {
+                channels,
+                height,
+                width,
+            } => channels * height * width,
+            ObservationSpec::State { dim } => dim,
+        }
+    }
+
+    /// True for pixels.
+    pub fn is_pixels(&self) -> bool {
+        matches!(self, ObservationSpec::Pixels { .. })
+    }
 }
 
 /// Shape and bounds of actions.

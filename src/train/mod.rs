@@ -14,7 +14,7 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 
-use crate::agent::{Agent, ObsShape, UpdateStats, parse_device};
+use crate::agent::{Agent, UpdateStats, parse_device};
 use crate::env::{Env, EnvConfig, ObsMode, Observation, ObservationSpec};
 use crate::render::Renderer;
 use crate::replay::{Batch, Frame, ObsKind, ReplayBuffer, ReplayConfig, ReplayRng};
@@ -132,22 +132,6 @@ pub fn episode_seed(seed: u64, i: u64) -> u64 {
 /// Seeds of the evaluation episodes: fixed, and disjoint from training's stream.
 pub fn eval_seed(k: usize) -> u64 {
     1_000_000_000 + k as u64
-}
-
-/// The agent's observation shape for an env's observation spec.
-pub fn obs_shape(spec: ObservationSpec) -> ObsShape {
-    match spec {
-        ObservationSpec::Pixels {
-            channels,
-            height,
-            width,
-        } => ObsShape::Pixels {
-            channels,
-            height,
-            width,
-        },
-        ObservationSpec::State { dim } => ObsShape::State { dim },
-    }
 }
 
 /// The replay configuration for an env and agent config.
@@ -328,7 +312,7 @@ impl Trainer {
         let env = Env::new(cfg.env.clone())?;
         let spec = env.observation_spec();
         let action_dim = env.action_spec().dim;
-        let agent = Agent::new(&cfg.agent, obs_shape(spec), action_dim, device, cfg.seed)?;
+        let agent = Agent::new(&cfg.agent, spec, action_dim, device, cfg.seed)?;
         let rcfg = replay_config(&cfg.env, spec, action_dim, &cfg.agent);
         let need = ReplayBuffer::bytes_needed(&rcfg);
         if !quiet {
