@@ -50,37 +50,52 @@ impl From<TrainError> for CliError {
     }
 }
 
-/// Arguments of `train`.
+/// `ddpg-pixels train` arguments (parsed by clap in `main.rs`).
+#[derive(Debug, Clone, clap::Args)]
 pub struct TrainArgs {
-    /// Task name.
+    /// Task name (see `ddpg-pixels tasks`).
     pub task: String,
-    /// Observation mode.
+    /// Observation: pixels (3 stacked RGB frames) or state (the task's state vector).
+    #[arg(long, default_value = "pixels")]
     pub obs: ObsMode,
-    /// Preset name.
+    /// Hyperparameter preset: default (tuned for fast CPU learning) or paper (Lillicrap et al. 2016).
+    #[arg(long, default_value = "default")]
     pub preset: String,
-    /// Env steps.
+    /// Environment (physics) steps to train for, whatever the action repeat [preset: 100000].
+    #[arg(long)]
     pub steps: Option<u64>,
-    /// Seed.
+    /// Seed of networks, exploration, replay sampling and episode starts [default: 1].
+    #[arg(long)]
     pub seed: Option<u64>,
-    /// Run directory.
+    /// Run directory [default: runs/TASK_OBS_PRESET_seedS, with -2, -3... if taken].
+    #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Overwrite.
+    /// Overwrite an existing run directory.
+    #[arg(long)]
     pub force: bool,
-    /// GL back end.
+    /// GL back end for pixels: egl or osmesa [default: $MUJOCO_GL, else egl then osmesa].
+    #[arg(long)]
     pub gl: Option<GlChoice>,
-    /// Device.
+    /// Compute device: auto, cpu, cuda or cuda:N [default: auto].
+    #[arg(long)]
     pub device: Option<String>,
-    /// Config file.
+    /// A TOML file of settings (same keys as a run's config.toml) applied over the preset.
+    #[arg(long)]
     pub config: Option<PathBuf>,
-    /// key=value overrides.
+    /// Override one setting, e.g. --set agent.batch_size=64 --set env.action_repeat=4 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
-    /// Resume directory.
+    /// Continue the stopped run in DIR from its latest checkpoint (--steps may extend it).
+    #[arg(long, value_name = "DIR")]
     pub resume: Option<PathBuf>,
-    /// Smoke run.
+    /// A real but tiny run (2000 env steps, small batch, one evaluation and video) for CI.
+    #[arg(long)]
     pub smoke: bool,
-    /// Plain logs.
+    /// Plain log lines instead of a progress bar.
+    #[arg(long)]
     pub quiet: bool,
-    /// The command line.
+    /// The command line, recorded in config.toml (set by the caller, not parsed).
+    #[arg(skip)]
     pub command: String,
 }
 

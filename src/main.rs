@@ -5,7 +5,6 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use ddpg_pixels::cli;
-use ddpg_pixels::env::ObsMode;
 use ddpg_pixels::render::GlChoice;
 
 #[derive(Parser)]
@@ -18,49 +17,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train an agent on a task; writes a run directory (config, metrics, checkpoints, videos, plots).
-    Train {
-        /// Task name (see `ddpg-pixels tasks`).
-        task: String,
-        /// Observation: pixels (3 stacked RGB frames) or state (the task's state vector).
-        #[arg(long, default_value = "pixels")]
-        obs: ObsMode,
-        /// Hyperparameter preset: default (tuned for fast CPU learning) or paper (Lillicrap et al. 2016).
-        #[arg(long, default_value = "default")]
-        preset: String,
-        /// Environment (physics) steps to train for, whatever the action repeat [preset: 100000].
-        #[arg(long)]
-        steps: Option<u64>,
-        /// Seed of networks, exploration, replay sampling and episode starts [default: 1].
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Run directory [default: runs/TASK_OBS_PRESET_seedS, with -2, -3... if taken].
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Overwrite an existing run directory.
-        #[arg(long)]
-        force: bool,
-        /// GL back end for pixels: egl or osmesa [default: $MUJOCO_GL, else egl then osmesa].
-        #[arg(long)]
-        gl: Option<GlChoice>,
-        /// Compute device: auto, cpu, cuda or cuda:N [default: auto].
-        #[arg(long)]
-        device: Option<String>,
-        /// A TOML file of settings (same keys as a run's config.toml) applied over the preset.
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Override one setting, e.g. --set agent.batch_size=64 --set env.action_repeat=4 (repeatable).
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        sets: Vec<String>,
-        /// Continue the stopped run in DIR from its latest checkpoint (--steps may extend it).
-        #[arg(long, value_name = "DIR")]
-        resume: Option<PathBuf>,
-        /// A real but tiny run (2000 env steps, small batch, one evaluation and video) for CI.
-        #[arg(long)]
-        smoke: bool,
-        /// Plain log lines instead of a progress bar.
-        #[arg(long)]
-        quiet: bool,
-    },
+    Train(cli::TrainArgs),
     /// Evaluate a trained policy (deterministic) and print the mean and spread of returns.
     Eval {
         /// A run directory or a checkpoint file (agent.ckpt) inside one.
@@ -123,38 +80,10 @@ fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().collect();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Train {
-            task,
-            obs,
-            preset,
-            steps,
-            seed,
-            out,
-            force,
-            gl,
-            device,
-            config,
-            sets,
-            resume,
-            smoke,
-            quiet,
-        } => cli::train(cli::TrainArgs {
-            task,
-            obs,
-            preset,
-            steps,
-            seed,
-            out,
-            force,
-            gl,
-            device,
-            config,
-            sets,
-            resume,
-            smoke,
-            quiet,
-            command: args.join(" "),
-        }),
+        Command::Train(mut a) => {
+            a.command = args.join(" ");
+            cli::train(a)
+        }
         Command::Eval {
             run,
             episodes,
