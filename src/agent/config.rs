@@ -99,6 +99,9 @@ pub struct AgentConfig {
     /// tanh (SAC v1's mean regulariser, 1e-3). It only matters where the tanh saturates: there
     /// `dQ/da * (1 - mu^2)` vanishes, Adam's normalisation keeps stepping the actor outwards, and
     /// the policy can stick at an action bound; the penalty pulls it back. 0 = off (paper).
+    /// Missing from a config file = 0, so run directories written before this option existed
+    /// read back (and resume) as they ran.
+    #[serde(default)]
     pub actor_pre_tanh_l2: f64,
     /// Multiplier applied to the replay's (n-step summed) raw reward in the TD target.
     pub reward_scale: f64,

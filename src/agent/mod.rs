@@ -891,6 +891,9 @@ mod tests {
         // Partial tables fill the rest from Default; overrides layer on a preset.
         let partial: AgentConfig = toml::from_str("tau = 0.05").unwrap();
         assert_eq!(partial.tau, 0.05);
+        // ...except the pre-tanh penalty, which is off when missing (older run directories).
+        assert_eq!(partial.actor_pre_tanh_l2, 0.0);
+        assert_eq!(AgentConfig::default().actor_pre_tanh_l2, 1e-3);
         let o = paper
             .with_overrides(&serde_json::json!({"n_step": 3, "augment": true}))
             .unwrap();
