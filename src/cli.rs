@@ -543,7 +543,17 @@ pub fn compare(
     }
     let mut curves: Vec<Curve> = groups.values().map(group_curve).collect();
     if let Some(a) = anchor {
-        curves.extend(read_anchor(a)?);
+        // Published curves are cut at twice our longest run, so that ours stay readable.
+        let ours = curves
+            .iter()
+            .flat_map(|c| c.points.iter().map(|p| p.0))
+            .fold(0.0f64, f64::max);
+        for mut c in read_anchor(a)? {
+            if ours > 0.0 {
+                c.points.retain(|p| p.0 <= 2.0 * ours);
+            }
+            curves.push(c);
+        }
     }
     std::fs::create_dir_all(out).map_err(|e| CliError::Runtime(e.to_string()))?;
     let png = out.join("compare.png");
