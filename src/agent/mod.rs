@@ -452,11 +452,7 @@ impl Agent {
         step: u64,
     ) -> Result<Vec<f32>, AgentError> {
         let x = self.obs_tensor(obs_u8, obs_f32, 1)?;
-        let mu = tch::no_grad(|| {
-            let enc = self.actor_enc.as_ref().unwrap_or(&self.enc);
-            let f = self.actor_input(self.encoder.forward_both(&enc.online, &x, false));
-            self.actor.forward(&self.actor_g.online, &f, None, false)
-        });
+        let mu = self.policy_pre_tanh(&x).tanh();
         let mu: Vec<f32> = Vec::try_from(mu.to_device(Device::Cpu).view([-1]))?;
         let mut out = mu;
         if explore {
@@ -657,13 +653,19 @@ impl Agent {
         n: usize,
     ) -> Result<Vec<f32>, AgentError> {
         let x = self.obs_tensor(obs_u8, obs_f32, n)?;
-        let pre = tch::no_grad(|| {
+        let pre = self.policy_pre_tanh(&x);
+        Ok(Vec::try_from(pre.to_device(Device::Cpu).view([-1]))?)
+    }
+
+    /// The online policy's pre-tanh output for a batch of observations, evaluation mode, no
+    /// graph (acting, diagnostics).
+    fn policy_pre_tanh(&self, x: &Tensor) -> Tensor {
+        tch::no_grad(|| {
             let enc = self.actor_enc.as_ref().unwrap_or(&self.enc);
-            let f = self.actor_input(self.encoder.forward_both(&enc.online, &x, false));
+            let f = self.actor_input(self.encoder.forward_both(&enc.online, x, false));
             self.actor
                 .forward_pre(&self.actor_g.online, &f, None, false)
-        });
-        Ok(Vec::try_from(pre.to_device(Device::Cpu).view([-1]))?)
+        })
     }
 
     /// The TD targets the next update would regress on (one per sample; consumes RNG draws
