@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Reproduce the learning results in the README: default preset from pixels and from state,
-# seeds 1-3, 100k env steps each, the paper preset (1 seed each), then the comparison table,
+# seeds 1-3, 100k env steps each, the paper preset (1 seed each), the default pixel run in fp32
+# (seed 1), then the comparison table,
 # plot and per-seed curves in results/. Long: about 20-35 min per pixel run on 2 CPU cores.
 #   scripts/results.sh [SEEDS...]     (default: 1 2 3)
 set -euo pipefail
@@ -21,5 +22,8 @@ for obs in pixels state; do
   d=runs/cartpole_swingup_${obs}_paper_seed1
   [ -f "$d/summary.json" ] || $BIN train cartpole_swingup --obs $obs --preset paper --seed 1 --out "$d" --force --quiet
 done
+# bf16 vs fp32 (issue 8): the default pixel run of seed 1 in fp32.
+d=runs/cartpole_swingup_pixels_default_fp32_seed1
+[ -f "$d/summary.json" ] || $BIN train cartpole_swingup --seed 1 --set agent.precision=fp32 --out "$d" --force --quiet
 $BIN compare runs/cartpole_swingup_*_seed* --at 50000,100000 \
   --anchor results/anchors/drqv2_cartpole_swingup.csv --out results
