@@ -25,5 +25,8 @@ done
 # bf16 vs fp32 (issue 8): the default pixel run of seed 1 in fp32.
 d=runs/cartpole_swingup_pixels_default_fp32_seed1
 [ -f "$d/summary.json" ] || $BIN train cartpole_swingup --seed 1 --set agent.precision=fp32 --out "$d" --force --quiet
+# The lead for pixel sample efficiency: two updates per agent step (seed 1).
+d=runs/cartpole_swingup_pixels_default_ups2_seed1
+[ -f "$d/summary.json" ] || $BIN train cartpole_swingup --seed 1 --set updates_per_step=2 --out "$d" --force --quiet
 $BIN compare runs/cartpole_swingup_*_seed* --at 50000,100000 \
   --anchor results/anchors/drqv2_cartpole_swingup.csv --out results

@@ -435,7 +435,12 @@ pub fn group_label(cfg: &crate::train::config::TrainConfig) -> String {
     else {
         return base;
     };
+    // The loop's own setting that changes what is learned (the rest of the top level, seeds,
+    // lengths, threads, logging and checkpoint intervals, does not).
     let mut changed = Vec::new();
+    if cfg.updates_per_step != preset.updates_per_step {
+        changed.push(format!("updates_per_step={}", cfg.updates_per_step));
+    }
     let sections = [
         (
             "agent",
@@ -692,6 +697,8 @@ mod tests {
         );
         c.env.action_repeat = 4;
         assert!(group_label(&c).ends_with("env.action_repeat=4)"));
+        c.updates_per_step = 2;
+        assert!(group_label(&c).starts_with("pixels / default (updates_per_step=2, agent."));
         let s = TrainConfig::preset("paper", "cartpole_swingup", ObsMode::State).unwrap();
         assert_eq!(group_label(&s), "state / paper");
     }
