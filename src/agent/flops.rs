@@ -10,6 +10,7 @@
 
 use super::ObsShape;
 use super::config::AgentConfig;
+use super::networks::conv_sizes;
 
 /// Multiply-adds per sample of the networks' forward passes.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -36,12 +37,9 @@ pub fn macs(cfg: &AgentConfig, obs: ObsShape, action_dim: usize) -> Macs {
         } => {
             let k = cfg.conv_kernel as f64;
             let f = cfg.conv_filters as f64;
-            let (mut c, mut h, mut w) = (channels as f64, height as i64, width as i64);
-            let (mut total, mut first) = (0.0, 0.0);
-            for (i, &s) in cfg.conv_strides.iter().enumerate() {
-                let kk = cfg.conv_kernel as i64;
-                h = (h - kk) / s as i64 + 1;
-                w = (w - kk) / s as i64 + 1;
+            let sizes = conv_sizes(cfg, height, width);
+            let (mut c, mut total, mut first) = (channels as f64, 0.0, 0.0);
+            for (i, &(h, w)) in sizes.iter().enumerate() {
                 let m = (h * w) as f64 * f * c * k * k;
                 if i == 0 {
                     first = m;
@@ -49,6 +47,10 @@ pub fn macs(cfg: &AgentConfig, obs: ObsShape, action_dim: usize) -> Macs {
                 total += m;
                 c = f;
             }
+            let (h, w) = sizes
+                .last()
+                .copied()
+                .unwrap_or((height as i64, width as i64));
             let flat = c * (h * w) as f64;
             if cfg.trunk_dim > 0 {
                 let t = cfg.trunk_dim as f64;

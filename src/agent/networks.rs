@@ -73,6 +73,21 @@ fn apply_bn(ps: &ParamSet, n: Bn, x: &Tensor, train: bool) -> Tensor {
     )
 }
 
+/// Spatial size `(h, w)` after each conv layer of the encoder for a `height x width` input
+/// (no padding: `(n - kernel) / stride + 1`); the one place the conv geometry is computed.
+pub fn conv_sizes(cfg: &AgentConfig, height: usize, width: usize) -> Vec<(i64, i64)> {
+    let k = cfg.conv_kernel as i64;
+    let (mut h, mut w) = (height as i64, width as i64);
+    cfg.conv_strides
+        .iter()
+        .map(|&s| {
+            h = (h - k) / s as i64 + 1;
+            w = (w - k) / s as i64 + 1;
+            (h, w)
+        })
+        .collect()
+}
+
 /// A Linear + LayerNorm + tanh trunk (DrQ-v2): linear, LayerNorm weight, LayerNorm bias.
 #[derive(Clone, Copy, Debug)]
 pub struct Trunk {
@@ -154,10 +169,9 @@ impl Encoder {
             } => {
                 let k = cfg.conv_kernel as i64;
                 let f = cfg.conv_filters as i64;
-                let (mut c, mut h, mut w) = (channels as i64, height as i64, width as i64);
+                let mut c = channels as i64;
                 let mut convs = Vec::new();
-                for (i, &s) in cfg.conv_strides.iter().enumerate() {
-                    let s = s as i64;
+                for i in 0..cfg.conv_strides.len() {
                     let init = fan_in_init(c * k * k);
                     let l = Lin {
                         w: b.param(&format!("conv{i}.weight"), &[f, c, k, k], init),
@@ -166,9 +180,11 @@ impl Encoder {
                     let n = cfg.batch_norm.then(|| bn(b, &format!("conv{i}.bn"), f));
                     convs.push((l, n));
                     c = f;
-                    h = (h - k) / s + 1;
-                    w = (w - k) / s + 1;
                 }
+                let (h, w) = conv_sizes(cfg, height, width)
+                    .last()
+                    .copied()
+                    .unwrap_or((height as i64, width as i64));
                 let flat = c * h * w;
                 let (trunk, out_dim) = if cfg.trunk_dim > 0 {
                     let t = cfg.trunk_dim as i64;
