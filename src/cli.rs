@@ -441,6 +441,9 @@ pub fn group_label(cfg: &crate::train::config::TrainConfig) -> String {
     if cfg.updates_per_step != preset.updates_per_step {
         changed.push(format!("updates_per_step={}", cfg.updates_per_step));
     }
+    if cfg.actor_thread != preset.actor_thread {
+        changed.push(format!("actor_thread={}", cfg.actor_thread));
+    }
     let sections = [
         (
             "agent",

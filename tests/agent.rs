@@ -789,3 +789,54 @@ fn pre_tanh_penalty_keeps_the_actor_out_of_saturation() {
     );
     assert!(reg > 1.5 && reg < 5.0, "regularised actor at {reg}");
 }
+
+#[test]
+fn policy_weights_copy_acts_exactly_like_the_source() {
+    threads();
+    let mut rng = AgentRng::new(7);
+    for (cfg, obs) in [
+        (small_pixel_cfg(), px(9, 24, 24)),
+        (
+            {
+                let mut c = AgentConfig::preset("paper", false).unwrap();
+                c.hidden = vec![16, 16];
+                c
+            },
+            ObsShape::State { dim: 5 },
+        ),
+    ] {
+        let mut src = Agent::new(&cfg, obs, 2, Device::Cpu, 1).unwrap();
+        for _ in 0..3 {
+            let b = random_batch(&mut rng, obs, 2, 8);
+            src.update(&b, 1_000_000).unwrap();
+        }
+        let mut copy = Agent::new(&cfg, obs, 2, Device::Cpu, 2).unwrap();
+        let b = random_batch(&mut rng, obs, 2, 1);
+        let (u8s, f32s) = (
+            obs.is_pixels().then_some(&b.obs_u8[..]),
+            (!obs.is_pixels()).then_some(&b.obs_f32[..]),
+        );
+        let want = src.act(u8s, f32s, false, 0).unwrap();
+        assert_ne!(copy.act(u8s, f32s, false, 0).unwrap(), want, "{obs:?}");
+        copy.load_policy_weights(&src.policy_weights()).unwrap();
+        assert_eq!(copy.act(u8s, f32s, false, 0).unwrap(), want, "{obs:?}");
+        // the weights are a copy: training the source does not move the copy
+        let b2 = random_batch(&mut rng, obs, 2, 8);
+        src.update(&b2, 1_000_000).unwrap();
+        assert_eq!(copy.act(u8s, f32s, false, 0).unwrap(), want, "{obs:?}");
+    }
+    // weights of another architecture are refused and change nothing
+    let cfg = small_pixel_cfg();
+    let mut other = cfg.clone();
+    other.hidden = vec![16, 16];
+    let a = Agent::new(&cfg, px(9, 24, 24), 2, Device::Cpu, 1).unwrap();
+    let mut b = Agent::new(&other, px(9, 24, 24), 2, Device::Cpu, 1).unwrap();
+    let before = snapshot(&b);
+    assert!(matches!(
+        b.load_policy_weights(&a.policy_weights()),
+        Err(AgentError::Shape(_))
+    ));
+    for ((_, x), (_, y)) in before.iter().zip(snapshot(&b).iter()) {
+        assert!(same(&x[0], &y[0]));
+    }
+}

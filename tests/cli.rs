@@ -184,6 +184,57 @@ fn smoke_state() {
 
 #[test]
 fn sigint_saves_and_resume_continues() {
+    sigint_case(&[]);
+}
+
+#[test]
+fn sigint_saves_and_resume_continues_with_the_actor_thread() {
+    sigint_case(&["--set", "actor_thread=true"]);
+}
+
+#[test]
+fn actor_thread_smoke_pixels() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--smoke",
+        "--out",
+        dir.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "actor_thread=true",
+    ]);
+    assert_exit(&o, 0, &["done: 2000 env steps"]);
+    check_run_dir(&dir, 2000);
+    // The same counts as the sequential loop: 250 agent steps (action repeat 8), one update
+    // for each after the 400-step (50 agent steps) warm-up, 2 episodes, 2 training rows.
+    let st: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("checkpoints/latest/trainer.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        (
+            &st["step"],
+            &st["agent_steps"],
+            &st["updates"],
+            &st["episode"]
+        ),
+        (&2000.into(), &250.into(), &200.into(), &2.into()),
+        "{st}"
+    );
+    let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    assert_eq!(csv.lines().filter(|l| l.starts_with("train,")).count(), 2);
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let t = &summary["timers"];
+    for k in ["env", "act", "update", "wait"] {
+        assert!(t[k].as_f64().unwrap() > 0.0, "timer {k}: {t}");
+    }
+}
+
+fn sigint_case(extra: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
@@ -207,6 +258,7 @@ fn sigint_saves_and_resume_continues() {
             "--set",
             "eval_every=1000000",
         ])
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -274,6 +326,8 @@ fn bad_inputs_exit_2_with_a_message() {
     assert_exit(&o, 2, &["expected an integer"]);
     let o = run(&["train", "cartpole_swingup", "--set", "steps"]);
     assert_exit(&o, 2, &["is not key=value"]);
+    let o = run(&["train", "cartpole_swingup", "--set", "actor_sync_every=0"]);
+    assert_exit(&o, 2, &["actor_sync_every must be at least 1"]);
     let bad_toml = tmp.path().join("bad.toml");
     std::fs::write(&bad_toml, "[agent]\ntau = \"high\"\n").unwrap();
     let o = run(&[
@@ -430,4 +484,51 @@ fn divergence_stops_with_a_message_and_keeps_the_last_checkpoint() {
     assert_eq!(st["step"], 500);
     let o = run(&["eval", d, "--checkpoint", "latest", "--episodes", "1"]);
     assert_exit(&o, 0, &["return"]);
+}
+
+/// The loop with the actor thread learns, and the actor acts with the learner's fresh weights:
+/// cartpole balance from state (15k env steps, 7.5k updates, 1 libtorch thread; under a minute on a quiet core). The
+/// training episodes' returns come from the actor's policy, the evaluation from the
+/// learner's; both must be far above a random or initial policy's (150-350).
+#[test]
+fn actor_thread_learns_balance_from_state() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let o = run(&[
+        "train",
+        "cartpole_balance",
+        "--obs",
+        "state",
+        "--steps",
+        "15000",
+        "--out",
+        dir.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "actor_thread=true",
+        "--set",
+        "threads=1",
+        "--set",
+        "eval_every=15000",
+        "--set",
+        "eval_episodes=3",
+        "--set",
+        "video_every=0",
+    ]);
+    assert_exit(&o, 0, &["done: 15000 env steps"]);
+    let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    let col = |l: &str, i: usize| l.split(',').nth(i).unwrap().parse::<f64>().unwrap();
+    let eval = csv
+        .lines()
+        .find(|l| l.starts_with("eval,15000,"))
+        .map(|l| col(l, 8))
+        .unwrap();
+    let train: Vec<f64> = csv
+        .lines()
+        .filter(|l| l.starts_with("train,"))
+        .map(|l| col(l, 3))
+        .collect();
+    let last3 = train[train.len() - 3..].iter().sum::<f64>() / 3.0;
+    assert!(eval > 700.0, "eval return {eval}\n{csv}");
+    assert!(last3 > 500.0, "last training returns {last3}\n{csv}");
 }

@@ -181,6 +181,13 @@ pub fn parse_device(s: &str) -> Result<Device, AgentError> {
     }
 }
 
+/// A CPU copy of an agent's acting weights (see [`Agent::policy_weights`]); `Send`, so it
+/// can go to the actor thread.
+pub struct PolicyWeights {
+    /// (parameters, buffers) of each acting group, flat.
+    sets: Vec<(Tensor, Tensor)>,
+}
+
 /// The DDPG agent.
 pub struct Agent {
     cfg: AgentConfig,
@@ -804,6 +811,52 @@ impl Agent {
             actor_loss: v[1],
             q_mean: v[2],
         })
+    }
+
+    /// The groups [`Agent::act`] reads: the encoder the actor uses, and the actor.
+    fn policy_groups(&self) -> [&Group; 2] {
+        [self.actor_enc.as_ref().unwrap_or(&self.enc), &self.actor_g]
+    }
+
+    /// A CPU copy of the weights [`Agent::act`] reads (the actor's encoder and the actor,
+    /// with batch-norm statistics), for a policy copy on another thread (the actor thread).
+    pub fn policy_weights(&self) -> PolicyWeights {
+        let _g = tch::no_grad_guard();
+        let host = |t: &Tensor| {
+            if t.device() == Device::Cpu {
+                t.detach().copy()
+            } else {
+                t.detach().to_device(Device::Cpu)
+            }
+        };
+        PolicyWeights {
+            sets: self
+                .policy_groups()
+                .iter()
+                .map(|g| (host(&g.online.data), host(&g.online.buf)))
+                .collect(),
+        }
+    }
+
+    /// Loads weights taken with [`Agent::policy_weights`] from an agent of the same
+    /// configuration into this agent's acting networks (critic and optimisers untouched).
+    pub fn load_policy_weights(&mut self, w: &PolicyWeights) -> Result<(), AgentError> {
+        let _g = tch::no_grad_guard();
+        let groups = self.policy_groups();
+        let fits = w.sets.len() == groups.len()
+            && groups.iter().zip(&w.sets).all(|(g, (d, b))| {
+                g.online.data.size() == d.size() && g.online.buf.size() == b.size()
+            });
+        if !fits {
+            return Err(AgentError::Shape(
+                "policy weights from an agent of another architecture".into(),
+            ));
+        }
+        for (g, (d, b)) in groups.iter().zip(&w.sets) {
+            g.online.data.shallow_clone().copy_(d);
+            g.online.buf.shallow_clone().copy_(b);
+        }
+        Ok(())
     }
 
     /// Saves networks, targets, optimiser states, RNG, noise state and counters to `path`

@@ -25,6 +25,13 @@ pub struct TrainConfig {
     pub threads: usize,
     /// Gradient updates per agent step once warm-up is over.
     pub updates_per_step: usize,
+    /// Step and render the training env on an actor thread (with a CPU copy of the policy)
+    /// while the learner updates. Off: the sequential loop, bit-for-bit reproducible.
+    #[serde(default)]
+    pub actor_thread: bool,
+    /// With `actor_thread`: send the actor fresh policy weights every this many agent steps.
+    #[serde(default = "one")]
+    pub actor_sync_every: u64,
     /// Evaluate every this many env steps (and at the end).
     pub eval_every: u64,
     /// Episodes per evaluation (deterministic policy, fixed evaluation seeds).
@@ -43,6 +50,10 @@ pub struct TrainConfig {
     pub env: EnvConfig,
     /// Agent hyperparameters.
     pub agent: AgentConfig,
+}
+
+fn one() -> u64 {
+    1
 }
 
 impl TrainConfig {
@@ -97,6 +108,8 @@ impl TrainConfig {
             device: "auto".into(),
             threads: 0,
             updates_per_step: 1,
+            actor_thread: false,
+            actor_sync_every: 1,
             eval_every: 10_000,
             eval_episodes: 10,
             video_every: 50_000,
@@ -140,6 +153,9 @@ impl TrainConfig {
         }
         if self.checkpoint_every == 0 || self.log_every == 0 {
             return Err("checkpoint_every and log_every must be at least 1".into());
+        }
+        if self.actor_sync_every == 0 {
+            return Err("actor_sync_every must be at least 1".into());
         }
         self.env.validate().map_err(|e| e.to_string())?;
         self.agent.validate().map_err(|e| e.to_string())

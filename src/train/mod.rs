@@ -3,6 +3,7 @@
 //! knows about files.
 
 pub mod config;
+mod parallel;
 pub mod rundir;
 
 use std::io::IsTerminal;
@@ -52,6 +53,9 @@ pub enum TrainError {
         /// The checkpoint left intact.
         checkpoint: String,
     },
+    /// The actor thread (`actor_thread = true`) stopped without a transition to send.
+    #[error("the actor thread stopped: {0}")]
+    Actor(String),
     /// Environment error.
     #[error(transparent)]
     Env(#[from] crate::env::EnvError),
@@ -404,6 +408,18 @@ impl Trainer {
         Ok(())
     }
 
+    /// The replay and loop side of an episode start whose first frame is `frame` (the env
+    /// was reset elsewhere: by the actor thread).
+    fn begin_episode(&mut self, frame: Frame) -> Result<(), TrainError> {
+        let t = Instant::now();
+        self.replay.start_episode(frame)?;
+        self.st.timers.replay += t.elapsed().as_secs_f64();
+        self.st.episode_return = 0.0;
+        self.ep_losses = (0.0, 0.0, 0.0, 0);
+        self.ep_start = (Instant::now(), self.st.step);
+        Ok(())
+    }
+
     fn wall(&self) -> f64 {
         self.st.wall + self.session_start.elapsed().as_secs_f64()
     }
@@ -422,22 +438,13 @@ impl Trainer {
             b
         });
         let warmup = self.cfg.agent.warmup_steps;
-        let batch = self.cfg.agent.batch_size;
         let mut last_log = (Instant::now(), self.st.step);
+        if self.cfg.actor_thread {
+            return self.run_parallel(bar.as_ref(), &mut last_log);
+        }
         while self.st.step < self.cfg.steps {
             if self.stop.load(Ordering::SeqCst) {
-                let ck = self.save_latest()?;
-                if let Some(b) = &bar {
-                    b.abandon();
-                }
-                eprintln!(
-                    "interrupted at env step {}; checkpoint saved to {}. Resume with: ddpg-pixels train {} --resume {}",
-                    self.st.step,
-                    ck.display(),
-                    self.cfg.env.task,
-                    self.dir.path.display()
-                );
-                return Ok(Outcome::Interrupted);
+                return self.interrupted(bar.as_ref());
             }
             let step = self.st.step;
             // act
@@ -449,23 +456,7 @@ impl Trainer {
                     .act(self.obs.pixels(), self.obs.state(), true, step)?
             };
             self.st.timers.act += t.elapsed().as_secs_f64();
-            // learn
-            if step >= warmup && self.replay.len() >= batch {
-                for _ in 0..self.cfg.updates_per_step {
-                    let t = Instant::now();
-                    self.replay.sample(&mut self.rng, &mut self.batch)?;
-                    self.st.timers.replay += t.elapsed().as_secs_f64();
-                    let t = Instant::now();
-                    let s = self.agent.update(&self.batch, step)?;
-                    self.st.timers.update += t.elapsed().as_secs_f64();
-                    self.st.updates += 1;
-                    self.check_finite(&s)?;
-                    self.ep_losses.0 += s.critic_loss as f64;
-                    self.ep_losses.1 += s.actor_loss as f64;
-                    self.ep_losses.2 += s.q_mean as f64;
-                    self.ep_losses.3 += 1;
-                }
-            }
+            self.learn(step)?;
             // step the env
             let t = Instant::now();
             let before = self.env.physics_steps() as u64;
@@ -488,41 +479,95 @@ impl Trainer {
                 self.end_episode()?;
                 self.start_episode()?;
             }
-            let (prev, now) = (step, self.st.step);
-            let crossed = |every: u64| every > 0 && prev / every != now / every;
-            let done = now >= self.cfg.steps;
-            if crossed(self.cfg.eval_every) || done {
-                let video = crossed(self.cfg.video_every) || done;
-                self.evaluate(video)?;
-            }
-            if crossed(self.cfg.checkpoint_every) || done {
-                self.save_latest()?;
-            }
-            if let Some(b) = &bar {
-                b.set_position(now);
-                b.set_message(format!(
-                    "eval {} best {}",
-                    fmt_opt(self.st.last_eval),
-                    fmt_opt(self.st.best_eval)
-                ));
-            } else if crossed(self.cfg.log_every) {
-                let dt = last_log.0.elapsed().as_secs_f64().max(1e-9);
-                eprintln!(
-                    "step {now}/{} | {:.0} env steps/s | episodes {} | last eval {} | best {}",
-                    self.cfg.steps,
-                    (now - last_log.1) as f64 / dt,
-                    self.st.episode,
-                    fmt_opt(self.st.last_eval),
-                    fmt_opt(self.st.best_eval)
-                );
-                last_log = (Instant::now(), now);
-            }
+            self.periodic(step, bar.as_ref(), &mut last_log)?;
         }
-        if let Some(b) = &bar {
+        self.finish(bar.as_ref())
+    }
+
+    fn finish(&mut self, bar: Option<&ProgressBar>) -> Result<Outcome, TrainError> {
+        if let Some(b) = bar {
             b.finish();
         }
         self.write_summary()?;
         Ok(Outcome::Finished)
+    }
+
+    fn interrupted(&mut self, bar: Option<&ProgressBar>) -> Result<Outcome, TrainError> {
+        let ck = self.save_latest()?;
+        if let Some(b) = bar {
+            b.abandon();
+        }
+        eprintln!(
+            "interrupted at env step {}; checkpoint saved to {}. Resume with: ddpg-pixels train {} --resume {}",
+            self.st.step,
+            ck.display(),
+            self.cfg.env.task,
+            self.dir.path.display()
+        );
+        Ok(Outcome::Interrupted)
+    }
+
+    /// The updates of one agent step (`step`: env steps before it), once warm-up is over and
+    /// the replay holds a batch.
+    fn learn(&mut self, step: u64) -> Result<(), TrainError> {
+        if step < self.cfg.agent.warmup_steps || self.replay.len() < self.cfg.agent.batch_size {
+            return Ok(());
+        }
+        for _ in 0..self.cfg.updates_per_step {
+            let t = Instant::now();
+            self.replay.sample(&mut self.rng, &mut self.batch)?;
+            self.st.timers.replay += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let s = self.agent.update(&self.batch, step)?;
+            self.st.timers.update += t.elapsed().as_secs_f64();
+            self.st.updates += 1;
+            self.check_finite(&s)?;
+            self.ep_losses.0 += s.critic_loss as f64;
+            self.ep_losses.1 += s.actor_loss as f64;
+            self.ep_losses.2 += s.q_mean as f64;
+            self.ep_losses.3 += 1;
+        }
+        Ok(())
+    }
+
+    /// What follows an agent step that began at env step `prev`: evaluation (and video),
+    /// checkpoint, progress.
+    fn periodic(
+        &mut self,
+        prev: u64,
+        bar: Option<&ProgressBar>,
+        last_log: &mut (Instant, u64),
+    ) -> Result<(), TrainError> {
+        let now = self.st.step;
+        let crossed = |every: u64| every > 0 && prev / every != now / every;
+        let done = now >= self.cfg.steps;
+        if crossed(self.cfg.eval_every) || done {
+            let video = crossed(self.cfg.video_every) || done;
+            self.evaluate(video)?;
+        }
+        if crossed(self.cfg.checkpoint_every) || done {
+            self.save_latest()?;
+        }
+        if let Some(b) = bar {
+            b.set_position(now);
+            b.set_message(format!(
+                "eval {} best {}",
+                fmt_opt(self.st.last_eval),
+                fmt_opt(self.st.best_eval)
+            ));
+        } else if crossed(self.cfg.log_every) {
+            let dt = last_log.0.elapsed().as_secs_f64().max(1e-9);
+            eprintln!(
+                "step {now}/{} | {:.0} env steps/s | episodes {} | last eval {} | best {}",
+                self.cfg.steps,
+                (now - last_log.1) as f64 / dt,
+                self.st.episode,
+                fmt_opt(self.st.last_eval),
+                fmt_opt(self.st.best_eval)
+            );
+            *last_log = (Instant::now(), now);
+        }
+        Ok(())
     }
 
     fn check_finite(&self, s: &UpdateStats) -> Result<(), TrainError> {

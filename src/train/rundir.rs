@@ -82,6 +82,10 @@ pub struct Timers {
     pub eval: f64,
     /// Checkpoints, metrics, plots.
     pub io: f64,
+    /// With the actor thread: the learner waiting for the actor's next transition (then
+    /// `env` and `act` are the actor thread's own time, spent beside the learner's).
+    #[serde(default)]
+    pub wait: f64,
 }
 
 /// A run directory.
