@@ -208,12 +208,15 @@ fn actor_thread_smoke_pixels() {
     ]);
     assert_exit(&o, 0, &["done: 2000 env steps"]);
     check_run_dir(&dir, 2000);
-    // The same counts as the sequential loop: 250 agent steps (action repeat 8), one update
-    // for each after the 400-step (50 agent steps) warm-up, 2 episodes, 2 training rows.
+    // The same counts as the sequential loop: 250 agent steps (action repeat 8),
+    // updates_per_step updates for each after the 400-step (50 agent steps) warm-up,
+    // 2 episodes, 2 training rows.
+    let cfg = read_config_file(&dir.join("config.toml")).unwrap();
     let st: serde_json::Value = serde_json::from_slice(
         &std::fs::read(dir.join("checkpoints/latest/trainer.json")).unwrap(),
     )
     .unwrap();
+    let updates = 200 * cfg.updates_per_step as u64;
     assert_eq!(
         (
             &st["step"],
@@ -221,7 +224,7 @@ fn actor_thread_smoke_pixels() {
             &st["updates"],
             &st["episode"]
         ),
-        (&2000.into(), &250.into(), &200.into(), &2.into()),
+        (&2000.into(), &250.into(), &updates.into(), &2.into()),
         "{st}"
     );
     let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
