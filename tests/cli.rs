@@ -97,23 +97,33 @@ fn check_run_dir(dir: &Path, steps: u64) {
     assert_exit(&o, 0, &["return"]);
 }
 
+/// `train cartpole_swingup --smoke --quiet --out DIR EXTRA...`, checked to exit 0 after 2000
+/// env steps with a complete run directory; returns the output and the summary.
+fn smoke(dir: &Path, extra: &[&str]) -> (Output, serde_json::Value) {
+    let d = dir.to_str().unwrap();
+    let mut args = vec![
+        "train",
+        "cartpole_swingup",
+        "--smoke",
+        "--quiet",
+        "--out",
+        d,
+    ];
+    args.extend_from_slice(extra);
+    let o = run(&args);
+    assert_exit(&o, 0, &["done: 2000 env steps"]);
+    check_run_dir(dir, 2000);
+    let summary =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    (o, summary)
+}
+
 #[test]
 fn smoke_pixels_egl_then_resume() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    let o = run(&[
-        "train",
-        "cartpole_swingup",
-        "--smoke",
-        "--gl",
-        "egl",
-        "--out",
-        d,
-        "--quiet",
-    ]);
-    assert_exit(&o, 0, &["done: 2000 env steps"]);
-    check_run_dir(&dir, 2000);
+    let (o, _) = smoke(&dir, &["--gl", "egl"]);
     assert!(text(&o).contains("eval at step 2000"));
     // resume it once, extending the run: the step counter continues
     let o = run(&[
@@ -143,42 +153,14 @@ fn smoke_pixels_egl_then_resume() {
 #[test]
 fn smoke_pixels_osmesa() {
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("run");
-    let o = run(&[
-        "train",
-        "cartpole_swingup",
-        "--smoke",
-        "--gl",
-        "osmesa",
-        "--out",
-        dir.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert_exit(&o, 0, &["done: 2000 env steps"]);
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let (_, summary) = smoke(&tmp.path().join("run"), &["--gl", "osmesa"]);
     assert_eq!(summary["gl"], "osmesa");
-    check_run_dir(&dir, 2000);
 }
 
 #[test]
 fn smoke_state() {
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("run");
-    let o = run(&[
-        "train",
-        "cartpole_swingup",
-        "--obs",
-        "state",
-        "--smoke",
-        "--out",
-        dir.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert_exit(&o, 0, &["done: 2000 env steps"]);
-    check_run_dir(&dir, 2000);
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let (_, summary) = smoke(&tmp.path().join("run"), &["--obs", "state"]);
     assert!(summary["gl"].is_null(), "a state run rendered observations");
 }
 
@@ -196,18 +178,7 @@ fn sigint_saves_and_resume_continues_with_the_actor_thread() {
 fn actor_thread_smoke_pixels() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
-    let o = run(&[
-        "train",
-        "cartpole_swingup",
-        "--smoke",
-        "--out",
-        dir.to_str().unwrap(),
-        "--quiet",
-        "--set",
-        "actor_thread=true",
-    ]);
-    assert_exit(&o, 0, &["done: 2000 env steps"]);
-    check_run_dir(&dir, 2000);
+    let (_, summary) = smoke(&dir, &["--set", "actor_thread=true"]);
     // The same counts as the sequential loop: 250 agent steps (action repeat 8),
     // updates_per_step updates for each after the 400-step (50 agent steps) warm-up,
     // 2 episodes, 2 training rows.
@@ -229,8 +200,6 @@ fn actor_thread_smoke_pixels() {
     );
     let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     assert_eq!(csv.lines().filter(|l| l.starts_with("train,")).count(), 2);
-    let summary: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     let t = &summary["timers"];
     for k in ["env", "act", "update", "wait"] {
         assert!(t[k].as_f64().unwrap() > 0.0, "timer {k}: {t}");

@@ -107,7 +107,10 @@ impl TrainConfig {
             steps,
             device: "auto".into(),
             threads: 0,
-            updates_per_step: 1,
+            // Pixels, default: two updates per agent step (25k updates in 100k env steps at
+            // repeat 8). It raised the 100k-step return from 289 / 250 / 522 to 544 / 463 / ...
+            // (seeds 1-3, README Results) for about 1.8x the wall-clock.
+            updates_per_step: if pixels && name == "default" { 2 } else { 1 },
             actor_thread: false,
             actor_sync_every: 1,
             eval_every: 10_000,
@@ -288,7 +291,9 @@ mod tests {
     #[test]
     fn presets_resolve_and_sets_apply() {
         let c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::Pixels).unwrap();
-        assert_eq!(c.env.action_repeat, 8);
+        assert_eq!((c.env.action_repeat, c.updates_per_step), (8, 2));
+        let s = TrainConfig::preset("default", "cartpole_swingup", ObsMode::State).unwrap();
+        assert_eq!((s.env.action_repeat, s.updates_per_step), (2, 1));
         let c2 = c
             .with_sets(&[
                 "agent.batch_size=64".into(),
@@ -307,6 +312,7 @@ mod tests {
         assert!(e.contains("vulkan") || e.contains("variant"), "{e}");
         let p = TrainConfig::preset("paper", "cartpole_swingup", ObsMode::Pixels).unwrap();
         assert!(p.env.render_every_repeat && p.env.action_repeat == 3 && p.agent.batch_size == 16);
+        assert_eq!(p.updates_per_step, 1);
         assert!(
             TrainConfig::preset("fast", "cartpole_swingup", ObsMode::Pixels)
                 .unwrap_err()
