@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # End-to-end speed of the sequential loop vs the actor thread (README, "Sequential loop vs
-# actor thread"): the default pixel preset, 12k env steps, 2 libtorch threads, each with
+# actor thread"): the default pixel preset with one update per agent step (as measured there),
+# 12k env steps, 2 libtorch threads, each with
 # libgomp's default and PASSIVE wait policy. Run it on a quiet machine.
 # Usage: [STEPS=12000] scripts/actor-thread-speed.sh [BINARY] [OUT_DIR]
 set -euo pipefail
@@ -13,7 +14,7 @@ for mode in false true; do
     d="$out/actor_thread_${mode}_$wp"
     if [ "$wp" = PASSIVE ]; then export OMP_WAIT_POLICY=PASSIVE; else unset OMP_WAIT_POLICY; fi
     "$bin" train cartpole_swingup --steps "$steps" --out "$d" --force --quiet \
-      --set threads=2 --set actor_thread=$mode > "$d.log" 2>&1
+      --set threads=2 --set updates_per_step=1 --set actor_thread=$mode > "$d.log" 2>&1
     python3 - "$d/summary.json" "$mode" "$wp" <<'PY'
 import json, sys
 s = json.load(open(sys.argv[1])); t = s["timers"]

@@ -28,11 +28,14 @@ cargo bench --bench update -- 'matmul2048|peer_pixel|peer_state_fp32|default_pix
   grep -E "^(update|matmul)|time:|thrpt:" | grep -v "%"
 echo "## Python loop end to end"
 MUJOCO_GL=egl "$py" "$peers/torch_dmc_loop.py" --agent-steps 1500 --repeat 8 --batch 64 --threads 2
-echo "## ddpg-pixels end to end (default preset, 12k env steps, 2 threads)"
 cargo build --release -q
 run=$(mktemp -d)
-"$out/release/ddpg-pixels" train cartpole_swingup --out "$run/e2e" --quiet --steps 12000 \
-  --set threads=2 --set eval_episodes=2 --set video_every=0
-cat "$run/e2e/summary.json"
+# One update per agent step is the Python loop's work per step; the default does two.
+for ups in 1 2; do
+  echo "## ddpg-pixels end to end (default preset, updates_per_step=$ups, 12k env steps, 2 threads)"
+  "$out/release/ddpg-pixels" train cartpole_swingup --out "$run/e2e$ups" --quiet --steps 12000 \
+    --set threads=2 --set eval_episodes=2 --set video_every=0 --set updates_per_step=$ups
+  cat "$run/e2e$ups/summary.json"
+done
 rm -rf "$run"
 echo "## load after: $(cut -d' ' -f1-3 /proc/loadavg)"
