@@ -175,6 +175,18 @@ pub fn replay_config(
     }
 }
 
+/// The observation of `env`'s current state (after a restore: the frame stack it holds).
+fn current_observation(env: &Env, mode: ObsMode) -> Observation {
+    match mode {
+        ObsMode::Pixels => Observation::Pixels(env.snapshot().stack),
+        ObsMode::State => {
+            let mut v = Vec::new();
+            env.task().state_observation(env.physics(), &mut v);
+            Observation::State(v)
+        }
+    }
+}
+
 fn frame_of<'a>(env: &'a Env, obs: &'a Observation) -> Frame<'a> {
     match obs {
         Observation::Pixels(_) => Frame::Pixels(env.latest_frame()),
@@ -380,17 +392,7 @@ impl Trainer {
     }
 
     fn current_obs(&mut self) -> Result<Observation, TrainError> {
-        let snap = self.env.snapshot();
-        Ok(match self.cfg.env.obs {
-            ObsMode::Pixels => Observation::Pixels(snap.stack),
-            ObsMode::State => {
-                let mut v = Vec::new();
-                self.env
-                    .task()
-                    .state_observation(self.env.physics(), &mut v);
-                Observation::State(v)
-            }
-        })
+        Ok(current_observation(&self.env, self.cfg.env.obs))
     }
 
     fn start_episode(&mut self) -> Result<(), TrainError> {

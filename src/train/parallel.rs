@@ -20,9 +20,9 @@ use std::time::Instant;
 use indicatif::ProgressBar;
 use tch::Device;
 
-use super::{Outcome, TrainError, Trainer, episode_seed};
+use super::{Outcome, TrainError, Trainer, current_observation, episode_seed};
 use crate::agent::{Agent, AgentConfig, PolicyWeights};
-use crate::env::{Env, EnvConfig, EnvSnapshot, ObsMode, Observation};
+use crate::env::{Env, EnvConfig, EnvSnapshot, Observation};
 use crate::replay::Frame;
 
 /// How many transitions the actor may have sent that the learner has not taken yet.
@@ -99,17 +99,6 @@ struct ActorSetup {
     stop: Arc<AtomicBool>,
 }
 
-fn observation(env: &Env, mode: ObsMode) -> Observation {
-    match mode {
-        ObsMode::Pixels => Observation::Pixels(env.snapshot().stack),
-        ObsMode::State => {
-            let mut v = Vec::new();
-            env.task().state_observation(env.physics(), &mut v);
-            Observation::State(v)
-        }
-    }
-}
-
 fn actor_main(s: ActorSetup, cmds: Receiver<Cmd>, out: SyncSender<Msg>) {
     if let Err(e) = actor_loop(s, &cmds, &out) {
         let _ = out.send(Msg::Failed(e));
@@ -127,8 +116,7 @@ fn actor_loop(
     tch::set_num_threads(1);
     let mut env = Env::new(s.env.clone())?;
     env.restore(&s.snapshot)?;
-    let mode = s.env.obs;
-    let mut obs = observation(&env, mode);
+    let mut obs = current_observation(&env, s.env.obs);
     let spec = env.observation_spec();
     let action_dim = env.action_spec().dim;
     // Its own exploration stream, different after every resume.
