@@ -144,6 +144,13 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
 
 /// `ddpg-pixels train`.
 pub fn train(a: TrainArgs) -> Result<(), CliError> {
+    if a.resume.is_some() && (!a.sets.is_empty() || a.config.is_some()) {
+        return Err(CliError::Input(
+            "--set and --config do not apply with --resume: a resumed run keeps the settings in \
+             its config.toml (--steps may extend it)"
+                .into(),
+        ));
+    }
     let mut trainer = match &a.resume {
         Some(dir) => Trainer::resume(dir, a.steps, Some(&a.task), a.quiet)?,
         None => {

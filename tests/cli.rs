@@ -300,6 +300,15 @@ fn bad_inputs_exit_2_with_a_message() {
     assert_exit(&o, 2, &["is not key=value"]);
     let o = run(&["train", "cartpole_swingup", "--set", "actor_sync_every=0"]);
     assert_exit(&o, 2, &["actor_sync_every must be at least 1"]);
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--resume",
+        tmp.path().to_str().unwrap(),
+        "--set",
+        "threads=2",
+    ]);
+    assert_exit(&o, 2, &["--set and --config do not apply with --resume"]);
     let bad_toml = tmp.path().join("bad.toml");
     std::fs::write(&bad_toml, "[agent]\ntau = \"high\"\n").unwrap();
     let o = run(&[
