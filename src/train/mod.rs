@@ -404,10 +404,15 @@ impl Trainer {
         let t = Instant::now();
         self.replay.start_episode(frame_of(&self.env, &self.obs))?;
         self.st.timers.replay += t.elapsed().as_secs_f64();
+        self.reset_episode_stats();
+        Ok(())
+    }
+
+    /// Zeroes the per-episode return and loss accumulators at an episode start.
+    fn reset_episode_stats(&mut self) {
         self.st.episode_return = 0.0;
         self.ep_losses = (0.0, 0.0, 0.0, 0);
         self.ep_start = (Instant::now(), self.st.step);
-        Ok(())
     }
 
     /// The replay and loop side of an episode start whose first frame is `frame` (the env
@@ -416,9 +421,7 @@ impl Trainer {
         let t = Instant::now();
         self.replay.start_episode(frame)?;
         self.st.timers.replay += t.elapsed().as_secs_f64();
-        self.st.episode_return = 0.0;
-        self.ep_losses = (0.0, 0.0, 0.0, 0);
-        self.ep_start = (Instant::now(), self.st.step);
+        self.reset_episode_stats();
         Ok(())
     }
 
