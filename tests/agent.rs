@@ -840,3 +840,181 @@ fn policy_weights_copy_acts_exactly_like_the_source() {
         assert!(same(&x[0], &y[0]));
     }
 }
+
+/// The configurations of the format-1 fixtures (as in tests/fixtures/generate_v1.rs).
+fn v1_fixture_cfgs() -> Vec<(&'static str, AgentConfig)> {
+    let mut d = AgentConfig::preset("default", true).unwrap();
+    d.hidden = vec![16, 16];
+    d.trunk_dim = 8;
+    d.conv_filters = 4;
+    d.actor_trunk = true;
+    d.precision = Precision::Fp32;
+    let mut p = AgentConfig::preset("paper", true).unwrap();
+    p.hidden = vec![16, 16];
+    p.conv_filters = 4;
+    p.critic_action_layer = 0;
+    p.precision = Precision::Fp32;
+    vec![("default_actor_trunk", d), ("paper_action_at_input", p)]
+}
+
+fn close_all(what: &str, got: &[f32], want: &serde_json::Value) {
+    let want: Vec<f32> = want
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap() as f32)
+        .collect();
+    assert_eq!(got.len(), want.len(), "{what}");
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        // Summation order differs (measured: at most 2.2e-7); without the migration the
+        // smallest of these maxima is 1.5e-4.
+        let rel = (g - w).abs() / (1e-3 + w.abs());
+        assert!(
+            rel < 1e-5,
+            "{what}[{i}]: {g} vs {w} (format 1), rel {rel:e}"
+        );
+    }
+}
+
+/// Checkpoints of format 1, whose conv features were flattened in (C, H, W) order, load into
+/// format 2 ((H, W, C), a free view of channels-last activations) and compute the same
+/// function: policy, Q, TD targets (target networks) and one update later (Adam moments) all
+/// match what the format-1 code computed. The fixtures and those numbers were written by the
+/// format-1 code (tests/fixtures/generate_v1.rs): a shared encoder with trunks in the critic
+/// and the actor, and the paper's trunk-less separate encoders with the action at the input.
+#[test]
+fn format1_checkpoints_load_with_the_same_function() {
+    threads();
+    let obs = px(9, 16, 16);
+    let n = obs.numel();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    for (name, cfg) in v1_fixture_cfgs() {
+        let mut rng = AgentRng::new(11);
+        for _ in 0..3 {
+            random_batch(&mut rng, obs, 2, 8);
+        }
+        let probe = random_batch(&mut rng, obs, 2, 4);
+        let batch = random_batch(&mut rng, obs, 2, 8);
+        let want: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join(format!("v1_{name}.json"))).unwrap(),
+        )
+        .unwrap();
+        let mut agent = Agent::new(&cfg, obs, 2, Device::Cpu, 99).unwrap();
+        assert!(!agent.conv_reading_weights().is_empty(), "{name}");
+        agent
+            .load(&dir.join(format!("v1_{name}.ckpt")))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let record = |agent: &mut Agent| {
+            let acts: Vec<f32> = (0..4)
+                .flat_map(|i| {
+                    agent
+                        .act(Some(&probe.obs_u8[i * n..(i + 1) * n]), None, false, 0)
+                        .unwrap()
+                })
+                .collect();
+            let q = agent
+                .q_values(Some(&probe.obs_u8), None, &probe.action, 4)
+                .unwrap();
+            (acts, q)
+        };
+        let (a0, q0) = record(&mut agent);
+        close_all(&format!("{name} actions"), &a0, &want["acts"]);
+        close_all(&format!("{name} q"), &q0, &want["q"]);
+        let y = agent.td_target(&batch, 5).unwrap();
+        close_all(&format!("{name} td_target"), &y, &want["td_target"]);
+        agent.update(&batch, 5).unwrap();
+        let (a1, q1) = record(&mut agent);
+        close_all(
+            &format!("{name} actions after update"),
+            &a1,
+            &want["acts_after_update"],
+        );
+        close_all(
+            &format!("{name} q after update"),
+            &q1,
+            &want["q_after_update"],
+        );
+        // Saved again, it is format 2 and reloads bit-identically.
+        let tmp = std::env::temp_dir().join(format!("ddpg-v2-{name}-{}.ckpt", std::process::id()));
+        agent.save(&tmp).unwrap();
+        let mut again = Agent::new(&cfg, obs, 2, Device::Cpu, 3).unwrap();
+        again.load(&tmp).unwrap();
+        assert_same_state(&agent, &again);
+        let _ = std::fs::remove_file(&tmp);
+    }
+}
+
+/// Q of a pixel agent by hand from its weights: the conv output is flattened in (H, W, C)
+/// order (the order of exported policies and of checkpoint format 2), with either memory
+/// layout; the (C, H, W) order gives a different Q, so the test tells them apart.
+#[test]
+fn pixel_q_by_hand_flattens_conv_features_hwc() {
+    threads();
+    let obs = px(9, 16, 16);
+    for channels_last in [true, false] {
+        let mut c = small_pixel_cfg();
+        c.precision = Precision::Fp32;
+        c.channels_last = channels_last;
+        let agent = Agent::new(&c, obs, 2, Device::Cpu, 4).unwrap();
+        let mut rng = AgentRng::new(3);
+        let b = random_batch(&mut rng, obs, 2, 3);
+        let got = agent.q_values(Some(&b.obs_u8), None, &b.action, 3).unwrap();
+
+        let g = agent.groups();
+        let named = |group: &str| {
+            let ps = &g.iter().find(|(n, _)| *n == group).unwrap().1.online;
+            move |name: &str| {
+                let i = ps.entries.iter().position(|e| e.name == name).unwrap();
+                ps.views[i].detach()
+            }
+        };
+        let (e, q) = (named("encoder"), named("critic"));
+        let x = Tensor::from_slice(&b.obs_u8)
+            .view([3, 9, 16, 16])
+            .to_kind(Kind::Float)
+            / 255.0;
+        let mut h = match c.pixel_range {
+            ddpg_pixels::agent::PixelRange::Centered => x - 0.5,
+            ddpg_pixels::agent::PixelRange::ZeroOne => x,
+        };
+        for (i, &s) in c.conv_strides.iter().enumerate() {
+            let (w, bias) = (e(&format!("conv{i}.weight")), e(&format!("conv{i}.bias")));
+            let s = s as i64;
+            h = h.conv2d(&w, Some(&bias), [s, s], [0, 0], [1, 1], 1).relu();
+        }
+        let q_of = |flat: Tensor| {
+            let t = c.trunk_dim as i64;
+            let f = dense(&flat, &e("trunk.linear.weight"), &e("trunk.linear.bias"))
+                .layer_norm(
+                    [t],
+                    Some(&e("trunk.ln.weight")),
+                    Some(&e("trunk.ln.bias")),
+                    1e-5,
+                    true,
+                )
+                .tanh();
+            assert_eq!(c.critic_action_layer, 0);
+            let a = Tensor::from_slice(&b.action).view([3, 2]);
+            let h = Tensor::cat(&[f, a], 1);
+            let h = dense(&h, &q("q1.fc0.weight"), &q("q1.fc0.bias")).relu();
+            let h = dense(&h, &q("q1.fc1.weight"), &q("q1.fc1.bias")).relu();
+            let out = dense(&h, &q("q1.out.weight"), &q("q1.out.bias")).view([-1]);
+            Vec::<f32>::try_from(&out).unwrap()
+        };
+        let hwc = q_of(h.permute([0, 2, 3, 1]).flatten(1, -1));
+        let chw = q_of(h.flatten(1, -1));
+        for i in 0..3 {
+            assert!(
+                (got[i] - hwc[i]).abs() < 1e-5,
+                "channels_last {channels_last}, sample {i}: {} vs {} by hand",
+                got[i],
+                hwc[i]
+            );
+        }
+        let apart = (0..3).map(|i| (hwc[i] - chw[i]).abs()).fold(0f32, f32::max);
+        assert!(
+            apart > 1e-3,
+            "the two orders agree ({apart}): test too weak"
+        );
+    }
+}

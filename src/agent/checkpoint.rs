@@ -16,7 +16,8 @@ use super::noise::AgentRng;
 use super::{Agent, AgentConfig, AgentError, ObsShape};
 
 const FORMAT: &str = "ddpg-pixels/agent-checkpoint";
-const VERSION: u32 = 1;
+/// 2: conv features flattened in (H, W, C) order (1: (C, H, W); still read, see [`migrate_v1`]).
+const VERSION: u32 = 2;
 
 #[derive(Serialize, Deserialize)]
 struct Meta {
@@ -187,11 +188,11 @@ pub fn load(agent: &mut Agent, path: &Path) -> Result<(), AgentError> {
     let bytes: Vec<u8> = Vec::try_from(&m)?;
     let meta: Meta =
         serde_json::from_slice(&bytes).map_err(|e| err(path, format!("unreadable header: {e}")))?;
-    if meta.format != FORMAT || meta.version != VERSION {
+    if meta.format != FORMAT || !(1..=VERSION).contains(&meta.version) {
         return Err(err(
             path,
             format!(
-                "format {} v{}, expected {FORMAT} v{VERSION}",
+                "format {} v{}, expected {FORMAT} v1 to v{VERSION}",
                 meta.format, meta.version
             ),
         ));
@@ -214,7 +215,7 @@ pub fn load(agent: &mut Agent, path: &Path) -> Result<(), AgentError> {
     let mut pairs = Vec::new();
     for (name, live) in state_tensors(agent) {
         let t = take(path, &mut map, &name, live.kind(), &live.size())?;
-        pairs.push((live, t));
+        pairs.push((name, live, t));
     }
     let rng = take(path, &mut map, "rng", Kind::Int64, &[4])?;
     let ou = take(
@@ -238,8 +239,11 @@ pub fn load(agent: &mut Agent, path: &Path) -> Result<(), AgentError> {
         return Err(err(path, "negative counters"));
     }
 
+    if meta.version == 1 {
+        migrate_v1(agent, &mut pairs);
+    }
     tch::no_grad(|| {
-        for (mut live, t) in pairs {
+        for (_, mut live, t) in pairs {
             live.copy_(&t);
         }
     });
@@ -250,6 +254,41 @@ pub fn load(agent: &mut Agent, path: &Path) -> Result<(), AgentError> {
         g.adam.step = c;
     }
     Ok(())
+}
+
+/// Format 1 flattened the conv features in (C, H, W) order, format 2 in (H, W, C) (a free view
+/// of channels-last activations). Reorders the feature columns of every weight that reads
+/// them, in the loaded parameters, targets and both Adam moments (all elementwise-aligned
+/// with the parameters), so that the agent computes exactly the same function as before.
+fn migrate_v1(agent: &Agent, pairs: &mut [(String, Tensor, Tensor)]) {
+    let Some([c, h, w]) = agent.encoder.conv_out_shape() else {
+        return;
+    };
+    let n = c * h * w;
+    let groups = agent.groups();
+    tch::no_grad(|| {
+        for (group, idx) in agent.conv_reading_weights() {
+            let Some((_, g)) = groups.iter().find(|(name, _)| *name == group) else {
+                continue;
+            };
+            let e = &g.online.entries[idx];
+            let out = e.shape[0];
+            for suffix in ["params", "target.params", "adam.m", "adam.v"] {
+                let key = format!("{group}.{suffix}");
+                if let Some((_, _, t)) = pairs.iter_mut().find(|(k, _, _)| *k == key) {
+                    let mut cols = t
+                        .narrow(0, e.offset, e.numel())
+                        .view(e.shape.as_slice())
+                        .narrow(1, 0, n);
+                    let hwc = cols
+                        .reshape([out, c, h, w])
+                        .permute([0, 2, 3, 1])
+                        .reshape([out, n]);
+                    cols.copy_(&hwc);
+                }
+            }
+        }
+    });
 }
 
 /// See [`Agent::save_policy_safetensors`].

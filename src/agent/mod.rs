@@ -393,6 +393,32 @@ impl Agent {
         v
     }
 
+    /// The weights that read the flattened conv features, as `(group, view index)`: their first
+    /// `C * H * W` input columns follow the features' (H, W, C) order (checkpoint format 2;
+    /// format 1 had (C, H, W)). Empty for state.
+    pub fn conv_reading_weights(&self) -> Vec<(&'static str, usize)> {
+        if !self.obs.is_pixels() {
+            return Vec::new();
+        }
+        let mut v = Vec::new();
+        if let Some(i) = self.encoder.conv_reading_weight() {
+            v.push(("encoder", i));
+            if self.actor_enc.is_some() {
+                // The actor's own encoder has the same structure, hence the same indices.
+                v.push(("actor_encoder", i));
+            }
+        } else {
+            // No trunk: the heads read the conv features themselves.
+            for h in &self.critic.heads {
+                v.push(("critic", h.input_weight()));
+            }
+        }
+        if self.actor_trunk || self.encoder.conv_reading_weight().is_none() {
+            v.push(("actor", self.actor.input_weight()));
+        }
+        v
+    }
+
     fn groups_mut(&mut self) -> Vec<(&'static str, &mut Group)> {
         let mut v = vec![("encoder", &mut self.enc), ("critic", &mut self.critic_g)];
         if let Some(g) = &mut self.actor_enc {

@@ -134,6 +134,8 @@ pub enum Encoder {
         trunk: Option<Trunk>,
         /// Width of the flattened conv features.
         conv_dim: i64,
+        /// Shape (C, H, W) of the last conv layer's output.
+        conv_out: [i64; 3],
         /// Pixels in [-0.5, 0.5] instead of [0, 1].
         centered: bool,
         /// NHWC memory layout for the convs.
@@ -197,6 +199,7 @@ impl Encoder {
                     strides: cfg.conv_strides.iter().map(|&s| s as i64).collect(),
                     trunk,
                     conv_dim: flat,
+                    conv_out: [c, h, w],
                     centered: cfg.pixel_range == PixelRange::Centered,
                     channels_last: cfg.channels_last,
                     ck,
@@ -223,6 +226,24 @@ impl Encoder {
         }
     }
 
+    /// Shape (C, H, W) of the conv output, whose flattening in (H, W, C) order is the conv
+    /// features; `None` for state.
+    pub fn conv_out_shape(&self) -> Option<[i64; 3]> {
+        match self {
+            Encoder::Pixels { conv_out, .. } => Some(*conv_out),
+            Encoder::State { .. } => None,
+        }
+    }
+
+    /// Index of the weight (in this encoder's group) that reads the conv features: the
+    /// trunk's linear; `None` without a trunk or for state.
+    pub fn conv_reading_weight(&self) -> Option<usize> {
+        match self {
+            Encoder::Pixels { trunk: Some(t), .. } => Some(t.lin.w),
+            _ => None,
+        }
+    }
+
     /// Spatial size after the conv stack, `None` for state or if it would be empty.
     pub fn check(&self) -> Result<(), String> {
         if let Encoder::Pixels {
@@ -243,7 +264,8 @@ impl Encoder {
         self.forward_both(ps, x, train).1
     }
 
-    /// `(conv features, features)`: the flattened conv output (before the trunk) and the
+    /// `(conv features, features)`: the conv output flattened in (H, W, C) order (before the
+    /// trunk) and the
     /// encoder's output (after the trunk; the same tensor without one, or for state).
     pub fn forward_both(&self, ps: &ParamSet, x: &Tensor, train: bool) -> (Tensor, Tensor) {
         match self {
@@ -296,7 +318,10 @@ impl Encoder {
                     }
                     h = h.relu();
                 }
-                let conv = h.flatten(1, -1);
+                // Flattened in (H, W, C) order whatever the layout: a free view of NHWC storage
+                // (flattening it as (C, H, W) costs a copy forward and a strided gradient
+                // backward, ~10% of a batch-64 update). With NCHW storage the copy is here.
+                let conv = h.permute([0, 2, 3, 1]).flatten(1, -1);
                 match trunk {
                     Some(t) => {
                         let f = t.forward(ps, &conv, ck);
@@ -399,6 +424,16 @@ impl Mlp {
             join: join.map(|(j, _)| j),
             tanh,
             ck,
+        }
+    }
+
+    /// Index of the weight that reads this head's input: its own trunk's linear, else the
+    /// first hidden layer (the output layer without hidden layers). Its first input columns
+    /// are the features (the action, when it joins at the input, comes after them).
+    pub fn input_weight(&self) -> usize {
+        match &self.trunk {
+            Some(t) => t.lin.w,
+            None => self.layers.first().map_or(self.out.w, |(l, _)| l.w),
         }
     }
 
