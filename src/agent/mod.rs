@@ -401,7 +401,8 @@ impl Agent {
             return Vec::new();
         }
         let mut v = Vec::new();
-        if let Some(i) = self.encoder.conv_reading_weight() {
+        let trunk = self.encoder.conv_reading_weight();
+        if let Some(i) = trunk {
             v.push(("encoder", i));
             if self.actor_enc.is_some() {
                 // The actor's own encoder has the same structure, hence the same indices.
@@ -413,7 +414,7 @@ impl Agent {
                 v.push(("critic", h.input_weight()));
             }
         }
-        if self.actor_trunk || self.encoder.conv_reading_weight().is_none() {
+        if self.actor_trunk || trunk.is_none() {
             v.push(("actor", self.actor.input_weight()));
         }
         v

@@ -265,8 +265,8 @@ impl Encoder {
     }
 
     /// `(conv features, features)`: the conv output flattened in (H, W, C) order (before the
-    /// trunk) and the
-    /// encoder's output (after the trunk; the same tensor without one, or for state).
+    /// trunk) and the encoder's output (after the trunk; the same tensor without one, or for
+    /// state).
     pub fn forward_both(&self, ps: &ParamSet, x: &Tensor, train: bool) -> (Tensor, Tensor) {
         match self {
             Encoder::State { bn, .. } => {
