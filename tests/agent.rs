@@ -219,6 +219,21 @@ fn gradient_routing_state() {
 }
 
 /// Dense layer by hand from exported weights.
+/// A lookup of `group`'s parameters by name, in its target (`target`) or online copy, detached.
+fn params_of<'a>(agent: &'a Agent, group: &str, target: bool) -> impl Fn(&str) -> Tensor + 'a {
+    let g = agent
+        .groups()
+        .into_iter()
+        .find(|(n, _)| *n == group)
+        .unwrap()
+        .1;
+    let ps = if target { &g.target } else { &g.online };
+    move |name: &str| {
+        let i = ps.entries.iter().position(|e| e.name == name).unwrap();
+        ps.views[i].detach()
+    }
+}
+
 fn dense(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
     x.matmul(&w.tr()) + b
 }
@@ -247,17 +262,8 @@ fn td_target_by_hand() {
     let y = agent.td_target(&batch, 0).unwrap();
 
     // Hand computation from the target weights.
-    let g = agent.groups();
-    let find = |group: &str| g.iter().find(|(n, _)| *n == group).unwrap().1;
-    let named = |group: &str| {
-        let ps = &find(group).target;
-        move |name: &str| {
-            let i = ps.entries.iter().position(|e| e.name == name).unwrap();
-            ps.views[i].shallow_clone()
-        }
-    };
-    let a = named("actor");
-    let q = named("critic");
+    let a = params_of(&agent, "actor", true);
+    let q = params_of(&agent, "critic", true);
     let s2 = Tensor::from_slice(&batch.next_obs_f32).view([4, 3]);
     let h = dense(&s2, &a("fc0.weight"), &a("fc0.bias")).relu();
     let h = dense(&h, &a("fc1.weight"), &a("fc1.bias")).relu();
@@ -960,15 +966,10 @@ fn pixel_q_by_hand_flattens_conv_features_hwc() {
         let b = random_batch(&mut rng, obs, 2, 3);
         let got = agent.q_values(Some(&b.obs_u8), None, &b.action, 3).unwrap();
 
-        let g = agent.groups();
-        let named = |group: &str| {
-            let ps = &g.iter().find(|(n, _)| *n == group).unwrap().1.online;
-            move |name: &str| {
-                let i = ps.entries.iter().position(|e| e.name == name).unwrap();
-                ps.views[i].detach()
-            }
-        };
-        let (e, q) = (named("encoder"), named("critic"));
+        let (e, q) = (
+            params_of(&agent, "encoder", false),
+            params_of(&agent, "critic", false),
+        );
         let x = Tensor::from_slice(&b.obs_u8)
             .view([3, 9, 16, 16])
             .to_kind(Kind::Float)
