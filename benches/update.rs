@@ -10,7 +10,8 @@
 //! `matmul2048/*` measures the machine's fp32 and bf16 matrix-product peak; every workload
 //! reports FLOP/s as criterion's "elem/s" (FLOPs counted by `agent::flops`).
 //!
-//! Run: `cargo bench --bench update` (filter e.g. `-- pixel_fp32_b64`).
+//! Run: `cargo bench --bench update` (filter e.g. `-- pixel_fp32_b64`). A filtered run builds
+//! and warms up only the selected workloads' agents, so a profile of it shows nothing else.
 //!
 //! On a 2-core machine shared with other work, 2 libtorch threads can be many times slower
 //! than 1 (OpenMP threads spin at barriers while the other core is taken); measure on a quiet
@@ -81,13 +82,6 @@ fn batch(obs: ObsShape, n: usize, rng: &mut AgentRng) -> Batch {
 
 fn bench_update(c: &mut Criterion, name: &str, cfg: &AgentConfig, obs: ObsShape, n: usize) {
     for threads in [1, 2] {
-        tch::set_num_threads(threads);
-        let mut agent = Agent::new(cfg, obs, 1, Device::Cpu, 0).unwrap();
-        let mut rng = AgentRng::new(1);
-        let b = batch(obs, n, &mut rng);
-        for _ in 0..3 {
-            agent.update(&b, 0).unwrap();
-        }
         let mut g = c.benchmark_group("update");
         // Criterion's "elem/s" is then FLOP/s (counted as in `agent::flops`).
         g.throughput(Throughput::Elements(update_flops(cfg, obs, 1, n) as u64));
@@ -97,8 +91,20 @@ fn bench_update(c: &mut Criterion, name: &str, cfg: &AgentConfig, obs: ObsShape,
         } else {
             g.sample_size(30).measurement_time(Duration::from_secs(4));
         }
+        // Built on the first call, which criterion makes only for a selected workload, so a
+        // filtered run sets up (and profiles) nothing else.
+        let mut setup: Option<(Agent, Batch)> = None;
         g.bench_function(format!("{name}_b{n}_t{threads}"), |bch| {
-            bch.iter(|| black_box(agent.update(&b, 0).unwrap()))
+            tch::set_num_threads(threads);
+            let (agent, b) = setup.get_or_insert_with(|| {
+                let mut agent = Agent::new(cfg, obs, 1, Device::Cpu, 0).unwrap();
+                let b = batch(obs, n, &mut AgentRng::new(1));
+                for _ in 0..3 {
+                    agent.update(&b, 0).unwrap();
+                }
+                (agent, b)
+            });
+            bch.iter(|| black_box(agent.update(b, 0).unwrap()))
         });
         g.finish();
     }
@@ -168,15 +174,19 @@ fn updates(c: &mut Criterion) {
 fn matmul_peak(c: &mut Criterion) {
     let n = 2048i64;
     for threads in [1, 2] {
-        tch::set_num_threads(threads);
         let mut g = c.benchmark_group("matmul2048");
         g.sample_size(10).measurement_time(Duration::from_secs(4));
         g.throughput(Throughput::Elements((2 * n * n * n) as u64));
         for (name, kind) in [("fp32", Kind::Float), ("bf16", Kind::BFloat16)] {
-            let a = Tensor::randn([n, n], (kind, Device::Cpu));
-            let b = Tensor::randn([n, n], (kind, Device::Cpu));
+            // Made on the first call, as in `bench_update`: only when this workload is selected.
+            let mut ab: Option<(Tensor, Tensor)> = None;
             g.bench_function(format!("{name}_t{threads}"), |bch| {
-                bch.iter(|| black_box(a.matmul(&b)))
+                tch::set_num_threads(threads);
+                let (a, b) = ab.get_or_insert_with(|| {
+                    let r = || Tensor::randn([n, n], (kind, Device::Cpu));
+                    (r(), r())
+                });
+                bch.iter(|| black_box(a.matmul(b)))
             });
         }
         g.finish();
