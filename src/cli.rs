@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
-use crate::agent::{Agent, parse_device};
+use crate::agent::{Agent, Precision, parse_device};
 use crate::env::{Env, EnvConfig, ObsMode};
 use crate::render::GlChoice;
 use crate::report::plot::{Curve, learning_curves};
@@ -79,6 +79,10 @@ pub struct TrainArgs {
     /// Compute device: auto, cpu, cuda or cuda:N [default: auto].
     #[arg(long)]
     pub device: Option<String>,
+    /// Compute precision: fp32, bf16 (fp32 master weights, bf16 convs and matrix products), or
+    /// auto (bf16 on CPUs with avx512_bf16/AMX and GPUs of compute capability 8.0+) [preset: auto].
+    #[arg(long, value_parser = parse_precision)]
+    pub precision: Option<Precision>,
     /// A TOML file of settings (same keys as a run's config.toml) applied over the preset.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -97,6 +101,16 @@ pub struct TrainArgs {
     /// The command line, recorded in config.toml (set by the caller, not parsed).
     #[arg(skip)]
     pub command: String,
+}
+
+/// `--precision` values, as `agent.precision` takes them.
+fn parse_precision(s: &str) -> Result<Precision, String> {
+    match s {
+        "auto" => Ok(Precision::Auto),
+        "fp32" => Ok(Precision::Fp32),
+        "bf16" => Ok(Precision::Bf16),
+        _ => Err(format!("unknown precision '{s}'; use auto, fp32 or bf16")),
+    }
 }
 
 /// Resolve the configuration of a new run: preset, then file, then --set, then flags.
@@ -124,6 +138,9 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
     if let Some(d) = &a.device {
         cfg.device = d.clone();
     }
+    if let Some(p) = a.precision {
+        cfg.agent.precision = p;
+    }
     cfg.env.gl = GlChoice::resolve(a.gl.or(Some(cfg.env.gl)).filter(|g| *g != GlChoice::Auto))
         .map_err(|e| CliError::Input(e.to_string()))?;
     if cfg.env.task != a.task {
@@ -144,10 +161,10 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
 
 /// `ddpg-pixels train`.
 pub fn train(a: TrainArgs) -> Result<(), CliError> {
-    if a.resume.is_some() && (!a.sets.is_empty() || a.config.is_some()) {
+    if a.resume.is_some() && (!a.sets.is_empty() || a.config.is_some() || a.precision.is_some()) {
         return Err(CliError::Input(
-            "--set and --config do not apply with --resume: a resumed run keeps the settings in \
-             its config.toml (--steps may extend it)"
+            "--set, --config and --precision do not apply with --resume: a resumed run keeps the \
+             settings in its config.toml (--steps may extend it)"
                 .into(),
         ));
     }

@@ -63,7 +63,26 @@ pub fn report() -> (String, bool) {
         out,
         "CUDA:      {}",
         if cuda {
-            format!("available, {} device(s)", tch::Cuda::device_count())
+            let devices: Vec<String> = (0..tch::Cuda::device_count().max(0) as usize)
+                .map(|i| match crate::agent::config::cuda_compute_capability(i) {
+                    Some((major, minor)) => format!(
+                        "cuda:{i} compute capability {major}.{minor}, precision auto = {}",
+                        if major >= 8 {
+                            "bf16"
+                        } else {
+                            "fp32 (bf16 needs 8.0+)"
+                        }
+                    ),
+                    None => format!(
+                        "cuda:{i} compute capability unknown (driver did not say), precision auto = fp32"
+                    ),
+                })
+                .collect();
+            format!(
+                "available, {} device(s): {}",
+                devices.len(),
+                devices.join("; ")
+            )
         } else {
             "not available (CPU only; for a GPU run scripts/setup-deps --cuda on a CUDA machine)"
                 .to_string()
@@ -86,14 +105,14 @@ pub fn report() -> (String, bool) {
     let bf16 = crate::agent::config::cpu_has_fast_bf16();
     let _ = writeln!(
         out,
-        "CPU:       {} ({}); precision auto = {}",
+        "CPU:       {} ({}); precision auto on cpu = {}",
         cpu_model().unwrap_or_else(|| "unknown".into()),
         if flags.is_empty() {
             "no AVX2/AVX-512 flags seen".to_string()
         } else {
             flags.join(" ")
         },
-        if bf16 || cuda {
+        if bf16 {
             "bf16 (fast bf16 matmuls detected)"
         } else {
             "fp32 (no avx512_bf16/AMX)"

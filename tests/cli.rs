@@ -153,8 +153,12 @@ fn smoke_pixels_egl_then_resume() {
 #[test]
 fn smoke_pixels_osmesa() {
     let tmp = tempfile::tempdir().unwrap();
-    let (_, summary) = smoke(&tmp.path().join("run"), &["--gl", "osmesa"]);
+    let dir = tmp.path().join("run");
+    let (_, summary) = smoke(&dir, &["--gl", "osmesa", "--precision", "fp32"]);
     assert_eq!(summary["gl"], "osmesa");
+    assert_eq!(summary["precision"], "fp32");
+    let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(cfg.contains("precision = \"fp32\""), "{cfg}");
 }
 
 #[test]
@@ -162,6 +166,9 @@ fn smoke_state() {
     let tmp = tempfile::tempdir().unwrap();
     let (_, summary) = smoke(&tmp.path().join("run"), &["--obs", "state"]);
     assert!(summary["gl"].is_null(), "a state run rendered observations");
+    // precision auto, on the CPU: what the CPU's flags say.
+    let fast = ddpg_pixels::agent::config::cpu_has_fast_bf16();
+    assert_eq!(summary["precision"], if fast { "bf16" } else { "fp32" });
 }
 
 #[test]
@@ -308,7 +315,26 @@ fn bad_inputs_exit_2_with_a_message() {
         "--set",
         "threads=2",
     ]);
-    assert_exit(&o, 2, &["--set and --config do not apply with --resume"]);
+    assert_exit(
+        &o,
+        2,
+        &["--set, --config and --precision do not apply with --resume"],
+    );
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--resume",
+        tmp.path().to_str().unwrap(),
+        "--precision",
+        "fp32",
+    ]);
+    assert_exit(
+        &o,
+        2,
+        &["--set, --config and --precision do not apply with --resume"],
+    );
+    let o = run(&["train", "cartpole_swingup", "--precision", "fp16"]);
+    assert_exit(&o, 2, &["unknown precision 'fp16'", "auto, fp32 or bf16"]);
     let bad_toml = tmp.path().join("bad.toml");
     std::fs::write(&bad_toml, "[agent]\ntau = \"high\"\n").unwrap();
     let o = run(&[
@@ -421,11 +447,17 @@ fn record_and_tasks_and_doctor() {
     let o = run(&["record", "cartpole_swingup", "--size", "0"]);
     assert_exit(&o, 2, &["--size"]);
     let o = run(&["doctor"]);
+    let auto = if ddpg_pixels::agent::config::cpu_has_fast_bf16() {
+        "precision auto on cpu = bf16"
+    } else {
+        "precision auto on cpu = fp32"
+    };
     assert_exit(
         &o,
         0,
         &[
             "libtorch:  2.13.0",
+            auto,
             "MuJoCo:    3.17.0",
             "GL egl:    ok",
             "llvmpipe",

@@ -929,13 +929,33 @@ mod tests {
 
     #[test]
     fn precision_resolves() {
-        use config::{compute_kind, cpu_has_fast_bf16};
+        use config::{compute_kind, cpu_has_fast_bf16, cuda_compute_capability};
         assert_eq!(compute_kind(Precision::Fp32, Device::Cpu), Kind::Float);
         assert_eq!(compute_kind(Precision::Bf16, Device::Cpu), Kind::BFloat16);
         let auto = compute_kind(Precision::Auto, Device::Cpu);
         assert_eq!(auto == Kind::BFloat16, cpu_has_fast_bf16());
+        // CUDA: bf16 from compute capability 8.0 (asked of the driver), fp32 before it or
+        // where the driver cannot say (no driver here, or no such device).
+        let cap = cuda_compute_capability(0);
+        if tch::Cuda::is_available() {
+            let (major, minor) =
+                cap.expect("libtorch sees a GPU but the driver gave no capability");
+            assert!(
+                (3..100).contains(&major) && (0..10).contains(&minor),
+                "{major}.{minor}"
+            );
+        }
         assert_eq!(
-            compute_kind(Precision::Auto, Device::Cuda(0)),
+            compute_kind(Precision::Auto, Device::Cuda(0)) == Kind::BFloat16,
+            cap.is_some_and(|(major, _)| major >= 8)
+        );
+        assert_eq!(cuda_compute_capability(4096), None);
+        assert_eq!(
+            compute_kind(Precision::Auto, Device::Cuda(4096)),
+            Kind::Float
+        );
+        assert_eq!(
+            compute_kind(Precision::Bf16, Device::Cuda(4096)),
             Kind::BFloat16
         );
         let c: AgentConfig = toml::from_str("precision = \"bf16\"").unwrap();

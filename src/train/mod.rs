@@ -121,6 +121,10 @@ pub struct Summary {
     pub timers: Timers,
     /// Device used.
     pub device: String,
+    /// What the networks computed in, `bf16` or `fp32` (what `precision = auto` resolved to);
+    /// absent in summaries written before it was recorded.
+    #[serde(default)]
+    pub precision: Option<String>,
     /// GL back end used for observations (pixels).
     pub gl: Option<String>,
 }
@@ -742,6 +746,13 @@ impl Trainer {
             best_eval: self.st.best_eval,
             timers: self.st.timers.clone(),
             device: format!("{:?}", self.agent.device()),
+            precision: Some(
+                match self.agent.compute_kind() {
+                    tch::Kind::BFloat16 => "bf16",
+                    _ => "fp32",
+                }
+                .to_string(),
+            ),
             gl: self.env.backend().map(|b| b.name().to_string()),
         };
         rundir::write_atomic(
