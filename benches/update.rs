@@ -23,6 +23,7 @@ use std::time::Duration;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use ddpg_pixels::agent::flops::update_flops;
 use ddpg_pixels::agent::noise::AgentRng;
+use ddpg_pixels::agent::optim::Adam;
 use ddpg_pixels::agent::{Agent, AgentConfig, ObsShape, Precision};
 use ddpg_pixels::replay::Batch;
 use tch::{Device, Kind, Tensor};
@@ -193,6 +194,38 @@ fn matmul_peak(c: &mut Criterion) {
     }
 }
 
+/// One Adam step over a flat buffer the size of the pixel encoder's parameters (1.19M): the
+/// fused CPU pass the agent uses against the seven tensor passes (the CUDA path).
+fn adam(c: &mut Criterion) {
+    let n = 1_187_670i64;
+    for threads in [1, 2] {
+        let mut g = c.benchmark_group("adam");
+        g.sample_size(30).measurement_time(Duration::from_secs(3));
+        for fused in [true, false] {
+            let mut setup: Option<(Tensor, Adam, Tensor)> = None;
+            let name = if fused { "fused" } else { "tensors" };
+            g.bench_function(format!("{name}_1.19M_t{threads}"), |bch| {
+                tch::set_num_threads(threads);
+                let (p, a, grad) = setup.get_or_insert_with(|| {
+                    let p = Tensor::randn([n], (Kind::Float, Device::Cpu));
+                    let a = Adam::new(&p, 1e-3, 0.9, 0.999, 1e-8, 0.0);
+                    (p, a, Tensor::randn([n], (Kind::Float, Device::Cpu)))
+                });
+                // The step consumes its gradient (as the agent's does), so each takes a copy;
+                // the copy is timed in both workloads alike.
+                bch.iter(|| {
+                    if fused {
+                        a.step(p, grad.copy())
+                    } else {
+                        a.step_tensors(p, grad.copy())
+                    }
+                })
+            });
+        }
+        g.finish();
+    }
+}
+
 fn acting(c: &mut Criterion) {
     for threads in [1, 2] {
         tch::set_num_threads(threads);
@@ -215,5 +248,5 @@ fn acting(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, matmul_peak, updates, acting);
+criterion_group!(benches, matmul_peak, updates, adam, acting);
 criterion_main!(benches);
