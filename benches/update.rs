@@ -20,7 +20,7 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group};
 use ddpg_pixels::agent::flops::update_flops;
 use ddpg_pixels::agent::noise::AgentRng;
 use ddpg_pixels::agent::optim::Adam;
@@ -249,4 +249,10 @@ fn acting(c: &mut Criterion) {
 }
 
 criterion_group!(benches, matmul_peak, updates, adam, acting);
-criterion_main!(benches);
+
+fn main() {
+    // As the `ddpg-pixels` binary does: an update's freed tensors stay in the heap.
+    ddpg_pixels::alloc::keep_freed_memory();
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

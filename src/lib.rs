@@ -5,6 +5,7 @@
 //! networks, [`agent`] knows nothing of files, and [`train`] wires them together.
 
 pub mod agent;
+pub mod alloc;
 pub mod cli;
 pub mod doctor;
 pub mod env;

@@ -77,6 +77,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    ddpg_pixels::alloc::keep_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let cli = Cli::parse();
     let result = match cli.command {
