@@ -67,7 +67,7 @@ pub fn report() -> (String, bool) {
                 .map(|i| match crate::agent::config::cuda_compute_capability(i) {
                     Some((major, minor)) => format!(
                         "cuda:{i} compute capability {major}.{minor}, precision auto = {}",
-                        if major >= 8 {
+                        if crate::agent::config::capability_has_fast_bf16((major, minor)) {
                             "bf16"
                         } else {
                             "fp32 (bf16 needs 8.0+)"

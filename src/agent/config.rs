@@ -105,10 +105,15 @@ pub fn compute_capability_via(lib: &str, ordinal: usize) -> Option<(i32, i32)> {
     }
 }
 
-/// True when CUDA device `ordinal` computes bf16 natively: compute capability 8.0 or later.
+/// True for a compute capability (major, minor) that computes bf16 natively: 8.0 or later.
 /// Earlier GPUs (Volta, Turing: V100, T4) lack bf16 tensor cores, so `auto` keeps them in fp32.
+pub fn capability_has_fast_bf16((major, _minor): (i32, i32)) -> bool {
+    major >= 8
+}
+
+/// True when CUDA device `ordinal` computes bf16 natively ([`capability_has_fast_bf16`]).
 pub fn cuda_has_fast_bf16(ordinal: usize) -> bool {
-    cuda_compute_capability(ordinal).is_some_and(|(major, _)| major >= 8)
+    cuda_compute_capability(ordinal).is_some_and(capability_has_fast_bf16)
 }
 
 /// Whether `auto` precision computes in bf16 on `device`.
