@@ -18,7 +18,7 @@
 //! Run: `cargo bench --bench replay` (quick: `cargo bench --bench replay -- --quick`).
 
 use criterion::{BenchmarkId, Criterion};
-use ddpg_pixels::replay::{Batch, Frame, ReplayBuffer, ReplayConfig, ReplayRng};
+use ddpg_pixels::replay::{Batch, Obs, ObsRef, ReplayBuffer, ReplayConfig, ReplayRng};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -68,6 +68,11 @@ const CAPACITY: usize = 100_000;
 const EPISODE: usize = 1000;
 const SIDE: usize = 64;
 
+/// The bytes of a pixel batch's observations.
+fn pixels(obs: &Obs) -> &[u8] {
+    obs.pixels().expect("a pixel batch")
+}
+
 fn fill() -> ReplayBuffer {
     let cfg = ReplayConfig::pixels(CAPACITY, SIDE, SIDE, 1);
     let heap0 = LIVE.load(Ordering::Relaxed);
@@ -78,7 +83,7 @@ fn fill() -> ReplayBuffer {
     // Slightly more than the capacity, so the ring has wrapped.
     while buf.total_slots_written() < (CAPACITY + CAPACITY / 10) as u64 {
         frame.fill(step as u8);
-        buf.start_episode(Frame::Pixels(&frame)).unwrap();
+        buf.start_episode(ObsRef::Pixels(&frame)).unwrap();
         for t in 0..EPISODE {
             step += 1;
             frame
@@ -86,7 +91,7 @@ fn fill() -> ReplayBuffer {
                 .enumerate()
                 .for_each(|(i, p)| *p = (i as u64 + step) as u8);
             let last = t + 1 == EPISODE;
-            buf.push(&[0.5], 1.0, 1.0, Frame::Pixels(&frame), last)
+            buf.push(&[0.5], 1.0, 1.0, ObsRef::Pixels(&frame), last)
                 .unwrap();
         }
     }
@@ -133,8 +138,8 @@ fn main() {
         group.bench_with_input(BenchmarkId::new("into_tensors", size), &size, |b, _| {
             b.iter(|| {
                 buf.sample(&mut rng, &mut batch).unwrap();
-                let obs = Tensor::from_slice(&batch.obs_u8).view([n, stack, side, side]);
-                let next = Tensor::from_slice(&batch.next_obs_u8).view([n, stack, side, side]);
+                let obs = Tensor::from_slice(pixels(&batch.obs)).view([n, stack, side, side]);
+                let next = Tensor::from_slice(pixels(&batch.next_obs)).view([n, stack, side, side]);
                 let action = Tensor::from_slice(&batch.action).view([n, 1]);
                 let reward = Tensor::from_slice(&batch.reward);
                 let discount = Tensor::from_slice(&batch.discount);
@@ -155,14 +160,14 @@ fn main() {
                     let (obs, next) = unsafe {
                         (
                             Tensor::from_blob(
-                                batch.obs_u8.as_ptr(),
+                                pixels(&batch.obs).as_ptr(),
                                 &dims,
                                 &[],
                                 Kind::Uint8,
                                 Device::Cpu,
                             ),
                             Tensor::from_blob(
-                                batch.next_obs_u8.as_ptr(),
+                                pixels(&batch.next_obs).as_ptr(),
                                 &dims,
                                 &[],
                                 Kind::Uint8,

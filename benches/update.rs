@@ -24,16 +24,16 @@ use criterion::{Criterion, Throughput, criterion_group};
 use ddpg_pixels::agent::flops::update_flops;
 use ddpg_pixels::agent::noise::AgentRng;
 use ddpg_pixels::agent::optim::Adam;
-use ddpg_pixels::agent::{Agent, AgentConfig, ObsShape, Precision};
+use ddpg_pixels::agent::{Agent, AgentConfig, Obs, ObsRef, ObsSpec, Precision};
 use ddpg_pixels::replay::Batch;
 use tch::{Device, Kind, Tensor};
 
-const PIXELS: ObsShape = ObsShape::Pixels {
+const PIXELS: ObsSpec = ObsSpec::Pixels {
     channels: 9,
     height: 64,
     width: 64,
 };
-const STATE: ObsShape = ObsShape::State { dim: 5 };
+const STATE: ObsSpec = ObsSpec::State { dim: 5 };
 
 fn peer_cfg(pixels: bool) -> AgentConfig {
     let mut c = AgentConfig::preset("default", pixels).unwrap();
@@ -47,32 +47,23 @@ fn peer_cfg(pixels: bool) -> AgentConfig {
     c
 }
 
-fn batch(obs: ObsShape, n: usize, rng: &mut AgentRng) -> Batch {
+/// `m` random pixel bytes or normal state numbers.
+fn rand_obs(px: bool, m: usize, rng: &mut AgentRng) -> Obs {
+    if px {
+        Obs::Pixels((0..m).map(|_| rng.below(256) as u8).collect())
+    } else {
+        Obs::State((0..m).map(|_| rng.normal() as f32).collect())
+    }
+}
+
+fn batch(obs: ObsSpec, n: usize, rng: &mut AgentRng) -> Batch {
     let m = n * obs.numel();
     let px = obs.is_pixels();
     Batch {
         size: n,
         ids: (0..n as u64).collect(),
-        obs_u8: if px {
-            (0..m).map(|_| rng.below(256) as u8).collect()
-        } else {
-            vec![]
-        },
-        next_obs_u8: if px {
-            (0..m).map(|_| rng.below(256) as u8).collect()
-        } else {
-            vec![]
-        },
-        obs_f32: if px {
-            vec![]
-        } else {
-            (0..m).map(|_| rng.normal() as f32).collect()
-        },
-        next_obs_f32: if px {
-            vec![]
-        } else {
-            (0..m).map(|_| rng.normal() as f32).collect()
-        },
+        obs: rand_obs(px, m, rng),
+        next_obs: rand_obs(px, m, rng),
         action: (0..n)
             .map(|_| rng.uniform_range(-1.0, 1.0) as f32)
             .collect(),
@@ -81,7 +72,7 @@ fn batch(obs: ObsShape, n: usize, rng: &mut AgentRng) -> Batch {
     }
 }
 
-fn bench_update(c: &mut Criterion, name: &str, cfg: &AgentConfig, obs: ObsShape, n: usize) {
+fn bench_update(c: &mut Criterion, name: &str, cfg: &AgentConfig, obs: ObsSpec, n: usize) {
     for threads in [1, 2] {
         let mut g = c.benchmark_group("update");
         // Criterion's "elem/s" is then FLOP/s (counted as in `agent::flops`).
@@ -236,13 +227,13 @@ fn acting(c: &mut Criterion) {
         let mut g = c.benchmark_group("act");
         g.sample_size(50).measurement_time(Duration::from_secs(3));
         g.bench_function(format!("pixel_b1_t{threads}"), |bch| {
-            bch.iter(|| black_box(agent.act(Some(&obs), None, true, 0).unwrap()))
+            bch.iter(|| black_box(agent.act(ObsRef::Pixels(&obs), true, 0).unwrap()))
         });
         let cfg = AgentConfig::preset("default", false).unwrap();
         let mut agent = Agent::new(&cfg, STATE, 1, Device::Cpu, 0).unwrap();
         let s = [0.1f32, -0.2, 0.3, 0.0, 1.0];
         g.bench_function(format!("state_b1_t{threads}"), |bch| {
-            bch.iter(|| black_box(agent.act(None, Some(&s), true, 0).unwrap()))
+            bch.iter(|| black_box(agent.act(ObsRef::State(&s), true, 0).unwrap()))
         });
         g.finish();
     }

@@ -485,7 +485,7 @@ pub fn record(
         while !ts.last {
             let a = match agent.as_mut() {
                 Some(ag) => ag
-                    .act(ts.observation.pixels(), ts.observation.state(), false, 0)
+                    .act(ts.observation.view(), false, 0)
                     .map_err(|e| CliError::Runtime(e.to_string()))?,
                 None => (0..env.action_spec().dim)
                     .map(|_| rand::Rng::random_range(&mut rng, -1.0f32..1.0))

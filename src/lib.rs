@@ -9,6 +9,7 @@ pub mod alloc;
 pub mod cli;
 pub mod doctor;
 pub mod env;
+pub mod obs;
 pub mod render;
 pub mod replay;
 pub mod report;

@@ -2,7 +2,7 @@
 
 use ddpg_pixels::agent::noise::AgentRng;
 use ddpg_pixels::agent::{
-    Agent, AgentConfig, AgentError, ObsShape, Precision, UpdateParts, policy_file,
+    Agent, AgentConfig, AgentError, Obs, ObsRef, ObsSpec, Precision, UpdateParts, policy_file,
 };
 use ddpg_pixels::replay::Batch;
 use tch::{Device, Kind, Tensor};
@@ -11,8 +11,8 @@ fn threads() {
     tch::set_num_threads(1);
 }
 
-fn px(c: usize, h: usize, w: usize) -> ObsShape {
-    ObsShape::Pixels {
+fn px(c: usize, h: usize, w: usize) -> ObsSpec {
+    ObsSpec::Pixels {
         channels: c,
         height: h,
         width: w,
@@ -20,15 +20,19 @@ fn px(c: usize, h: usize, w: usize) -> ObsShape {
 }
 
 /// A random batch for `obs` (pixels or state).
-fn random_batch(rng: &mut AgentRng, obs: ObsShape, a: usize, n: usize) -> Batch {
+fn random_batch(rng: &mut AgentRng, obs: ObsSpec, a: usize, n: usize) -> Batch {
     let m = n * obs.numel();
-    let (u8s, f32s) = if obs.is_pixels() { (m, 0) } else { (0, m) };
+    let draw = |rng: &mut AgentRng| {
+        if obs.is_pixels() {
+            Obs::Pixels((0..m).map(|_| rng.below(256) as u8).collect())
+        } else {
+            Obs::State((0..m).map(|_| rng.normal() as f32).collect())
+        }
+    };
     Batch {
         size: n,
-        obs_u8: (0..u8s).map(|_| rng.below(256) as u8).collect(),
-        next_obs_u8: (0..u8s).map(|_| rng.below(256) as u8).collect(),
-        obs_f32: (0..f32s).map(|_| rng.normal() as f32).collect(),
-        next_obs_f32: (0..f32s).map(|_| rng.normal() as f32).collect(),
+        obs: draw(rng),
+        next_obs: draw(rng),
         action: (0..n * a)
             .map(|_| rng.uniform_range(-1.0, 1.0) as f32)
             .collect(),
@@ -82,7 +86,7 @@ fn parts(critic: bool, actor: bool, targets: bool) -> UpdateParts {
 }
 
 /// Runs the three parts separately and checks which buffers each moves.
-fn check_routing(cfg: &AgentConfig, obs: ObsShape) {
+fn check_routing(cfg: &AgentConfig, obs: ObsSpec) {
     let mut agent = Agent::new(cfg, obs, 2, Device::Cpu, 1).unwrap();
     let mut rng = AgentRng::new(2);
     let batch = random_batch(&mut rng, obs, 2, 8);
@@ -215,9 +219,9 @@ fn gradient_routing_state() {
     threads();
     let mut c = AgentConfig::preset("paper", false).unwrap();
     c.hidden = vec![16, 16];
-    check_routing(&c, ObsShape::State { dim: 5 });
+    check_routing(&c, ObsSpec::State { dim: 5 });
     let c = AgentConfig::preset("default", false).unwrap();
-    check_routing(&c, ObsShape::State { dim: 5 });
+    check_routing(&c, ObsSpec::State { dim: 5 });
 }
 
 /// Dense layer by hand from exported weights.
@@ -250,7 +254,7 @@ fn td_target_by_hand() {
     c.target_noise = 0.0;
     c.reward_scale = 0.1;
     c.precision = Precision::Fp32;
-    let obs = ObsShape::State { dim: 3 };
+    let obs = ObsSpec::State { dim: 3 };
     let mut agent = Agent::new(&c, obs, 2, Device::Cpu, 5).unwrap();
     let mut rng = AgentRng::new(9);
     let mut batch = random_batch(&mut rng, obs, 2, 4);
@@ -266,7 +270,7 @@ fn td_target_by_hand() {
     // Hand computation from the target weights.
     let a = params_of(&agent, "actor", true);
     let q = params_of(&agent, "critic", true);
-    let s2 = Tensor::from_slice(&batch.next_obs_f32).view([4, 3]);
+    let s2 = Tensor::from_slice(batch.next_obs.state().unwrap()).view([4, 3]);
     let h = dense(&s2, &a("fc0.weight"), &a("fc0.bias")).relu();
     let h = dense(&h, &a("fc1.weight"), &a("fc1.bias")).relu();
     let mu = dense(&h, &a("out.weight"), &a("out.bias")).tanh();
@@ -326,7 +330,7 @@ fn point_mass(precision: Precision) {
     c.std_end = 0.1;
     c.std_steps = 2000;
     let gamma = 0.9f32;
-    let obs = ObsShape::State { dim: 2 };
+    let obs = ObsSpec::State { dim: 2 };
     let mut agent = Agent::new(&c, obs, 1, Device::Cpu, 11).unwrap();
     // A state agent is all MLP heads: it computes in fp32 whatever the precision asked for.
     assert_eq!(agent.compute_kind(), Kind::Float);
@@ -346,7 +350,7 @@ fn point_mass(precision: Precision) {
         let a = if t < 200 {
             agent.random_action()[0]
         } else {
-            agent.act(None, Some(&s), true, t).unwrap()[0]
+            agent.act(ObsRef::State(&s), true, t).unwrap()[0]
         };
         let x = (s[0] + 0.2 * a).clamp(-1.0, 1.0);
         let r = -(x - s[1]).abs();
@@ -357,19 +361,20 @@ fn point_mass(precision: Precision) {
             let n = 64;
             let mut b = Batch {
                 size: n,
-                obs_u8: vec![],
-                next_obs_u8: vec![],
-                obs_f32: Vec::with_capacity(2 * n),
-                next_obs_f32: Vec::with_capacity(2 * n),
+                obs: Obs::State(Vec::with_capacity(2 * n)),
+                next_obs: Obs::State(Vec::with_capacity(2 * n)),
                 action: Vec::with_capacity(n),
                 reward: Vec::with_capacity(n),
                 discount: vec![gamma; n],
                 ids: (0..n as u64).collect(),
             };
+            let (Obs::State(obs), Obs::State(next_obs)) = (&mut b.obs, &mut b.next_obs) else {
+                unreachable!("a state batch")
+            };
             for _ in 0..n {
                 let (o, a, r, o2) = buf[env_rng.below(buf.len() as u64) as usize];
-                b.obs_f32.extend_from_slice(&o);
-                b.next_obs_f32.extend_from_slice(&o2);
+                obs.extend_from_slice(&o);
+                next_obs.extend_from_slice(&o2);
                 b.action.push(a);
                 b.reward.push(r);
             }
@@ -387,7 +392,7 @@ fn point_mass(precision: Precision) {
         ];
         let mut sr = s;
         for _ in 0..episode {
-            let a = agent.act(None, Some(&s), false, steps).unwrap()[0];
+            let a = agent.act(ObsRef::State(&s), false, steps).unwrap()[0];
             s[0] = (s[0] + 0.2 * a).clamp(-1.0, 1.0);
             ret += -(s[0] - s[1]).abs();
             sr[0] = (sr[0] + 0.2 * agent.random_action()[0]).clamp(-1.0, 1.0);
@@ -470,10 +475,8 @@ fn pixel_critic(precision: Precision) {
         let (img, action, reward) = make(&mut rng, n);
         let b = Batch {
             size: n,
-            next_obs_u8: img.clone(),
-            obs_u8: img,
-            obs_f32: vec![],
-            next_obs_f32: vec![],
+            next_obs: Obs::Pixels(img.clone()),
+            obs: Obs::Pixels(img),
             action,
             reward,
             discount: vec![0.0; n],
@@ -482,7 +485,7 @@ fn pixel_critic(precision: Precision) {
         agent.update(&b, 0).unwrap();
     }
     let (img, action, reward) = make(&mut rng, 200);
-    let q = agent.q_values(Some(&img), None, &action, 200).unwrap();
+    let q = agent.q_values(ObsRef::Pixels(&img), &action).unwrap();
     let mean = reward.iter().sum::<f32>() / 200.0;
     let var = reward.iter().map(|r| (r - mean).powi(2)).sum::<f32>() / 200.0;
     let mse = q
@@ -514,7 +517,7 @@ fn assert_same_state(a: &Agent, b: &Agent) {
     assert_eq!(a.updates(), b.updates());
 }
 
-fn roundtrip(cfg: &AgentConfig, obs: ObsShape) {
+fn roundtrip(cfg: &AgentConfig, obs: ObsSpec) {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("agent.safetensors");
     let mut a = Agent::new(cfg, obs, 2, Device::Cpu, 21).unwrap();
@@ -525,21 +528,18 @@ fn roundtrip(cfg: &AgentConfig, obs: ObsShape) {
     }
     let o = vec![7u8; obs.numel()];
     let of = vec![0.3f32; obs.numel()];
-    let (ou8, of32) = if obs.is_pixels() {
-        (Some(&o[..]), None)
+    let one = if obs.is_pixels() {
+        ObsRef::Pixels(&o)
     } else {
-        (None, Some(&of[..]))
+        ObsRef::State(&of)
     };
-    a.act(ou8, of32, true, 5).unwrap(); // moves OU / RNG state
+    a.act(one, true, 5).unwrap(); // moves OU / RNG state
     a.save(&path).unwrap();
     let mut b = Agent::new(cfg, obs, 2, Device::Cpu, 999).unwrap();
     b.load(&path).unwrap();
     assert_same_state(&a, &b);
     // RNG and noise restored: the same exploratory actions and further updates.
-    assert_eq!(
-        a.act(ou8, of32, true, 6).unwrap(),
-        b.act(ou8, of32, true, 6).unwrap()
-    );
+    assert_eq!(a.act(one, true, 6).unwrap(), b.act(one, true, 6).unwrap());
     assert_eq!(a.random_action(), b.random_action());
     for bt in &batches[3..] {
         let (sa, sb) = (a.update(bt, 20).unwrap(), b.update(bt, 20).unwrap());
@@ -558,11 +558,8 @@ fn roundtrip(cfg: &AgentConfig, obs: ObsShape) {
     // Its metadata alone rebuilds the policy, which acts bit for bit like the trained one.
     let (mut c, meta) = policy_file::agent_from_file(&pol, Device::Cpu).unwrap();
     assert_eq!(meta["format"], policy_file::FORMAT);
-    assert_eq!(c.obs_shape(), obs);
-    assert_eq!(
-        c.act(ou8, of32, false, 0).unwrap(),
-        a.act(ou8, of32, false, 0).unwrap()
-    );
+    assert_eq!(c.obs_spec(), obs);
+    assert_eq!(c.act(one, false, 0).unwrap(), a.act(one, false, 0).unwrap());
     let layers = meta["architecture"]["actor"]["hidden"].as_array().unwrap();
     assert_eq!(layers.len(), cfg.hidden.len());
     for name in t.iter().map(|(n, _)| n) {
@@ -581,10 +578,7 @@ fn roundtrip(cfg: &AgentConfig, obs: ObsShape) {
     assert!(e.to_string().contains("config.toml"), "{e}");
     let mut d = Agent::new(cfg, obs, 2, Device::Cpu, 31).unwrap();
     policy_file::load_weights(&mut d, &old).unwrap();
-    assert_eq!(
-        d.act(ou8, of32, false, 0).unwrap(),
-        a.act(ou8, of32, false, 0).unwrap()
-    );
+    assert_eq!(d.act(one, false, 0).unwrap(), a.act(one, false, 0).unwrap());
 }
 
 #[test]
@@ -599,7 +593,7 @@ fn checkpoint_roundtrip_is_bit_identical() {
     roundtrip(&paper, px(9, 16, 16));
     roundtrip(
         &AgentConfig::preset("paper", false).unwrap(),
-        ObsShape::State { dim: 5 },
+        ObsSpec::State { dim: 5 },
     );
 }
 
@@ -642,7 +636,7 @@ fn bad_checkpoints_are_errors() {
     check(&mut a, &op, "other architecture");
     let state = Agent::new(
         &AgentConfig::preset("default", false).unwrap(),
-        ObsShape::State { dim: 5 },
+        ObsSpec::State { dim: 5 },
         2,
         Device::Cpu,
         1,
@@ -669,7 +663,7 @@ fn same_seed_same_first_100_updates() {
         (small_pixel_cfg(), px(9, 16, 16)),
         (
             AgentConfig::preset("default", false).unwrap(),
-            ObsShape::State { dim: 5 },
+            ObsSpec::State { dim: 5 },
         ),
     ] {
         let mut a = Agent::new(&cfg, obs, 1, Device::Cpu, 42).unwrap();
@@ -677,7 +671,7 @@ fn same_seed_same_first_100_updates() {
         let mut c = Agent::new(&cfg, obs, 1, Device::Cpu, 43).unwrap();
         assert!(
             !same(&a.groups()[0].1.online.data, &c.groups()[0].1.online.data)
-                || obs == ObsShape::State { dim: 5 }
+                || obs == ObsSpec::State { dim: 5 }
         );
         assert!(!same(
             &a.groups()[1].1.online.data,
@@ -714,8 +708,8 @@ fn bad_inputs_are_errors_not_panics() {
     threads();
     let obs = px(9, 16, 16);
     let mut a = Agent::new(&small_pixel_cfg(), obs, 2, Device::Cpu, 1).unwrap();
-    assert!(a.act(Some(&[0u8; 10]), None, false, 0).is_err());
-    assert!(a.act(None, Some(&[0.0; 5]), false, 0).is_err());
+    assert!(a.act(ObsRef::Pixels(&[0u8; 10]), false, 0).is_err());
+    assert!(a.act(ObsRef::State(&[0.0; 5]), false, 0).is_err());
     let mut rng = AgentRng::new(1);
     let mut b = random_batch(&mut rng, obs, 2, 4);
     b.action.pop();
@@ -731,7 +725,7 @@ fn bad_inputs_are_errors_not_panics() {
     // Actions are always clamped.
     let mut s = Agent::new(
         &AgentConfig::preset("default", false).unwrap(),
-        ObsShape::State { dim: 5 },
+        ObsSpec::State { dim: 5 },
         3,
         Device::Cpu,
         1,
@@ -739,7 +733,7 @@ fn bad_inputs_are_errors_not_panics() {
     .unwrap();
     for step in 0..50 {
         let act = s
-            .act(None, Some(&[100.0, -100.0, 3.0, 0.0, 1.0]), true, step)
+            .act(ObsRef::State(&[100.0, -100.0, 3.0, 0.0, 1.0]), true, step)
             .unwrap();
         assert_eq!(act.len(), 3);
         assert!(act.iter().all(|x| (-1.0..=1.0).contains(x)));
@@ -767,11 +761,13 @@ fn layouts_and_precisions_agree() {
         c.precision = prec;
         c.channels_last = cl;
         let mut a = Agent::new(&c, obs, 2, Device::Cpu, 8).unwrap();
-        let q = a
-            .q_values(Some(&batch.obs_u8), None, &batch.action, 6)
-            .unwrap();
+        let q = a.q_values(batch.obs.view(), &batch.action).unwrap();
         let mu = a
-            .act(Some(&batch.obs_u8[..obs.numel()]), None, false, 0)
+            .act(
+                ObsRef::Pixels(&batch.obs.pixels().unwrap()[..obs.numel()]),
+                false,
+                0,
+            )
             .unwrap();
         outs.push((prec, cl, q, mu));
     }
@@ -800,7 +796,7 @@ fn layouts_and_precisions_agree() {
 #[test]
 fn pre_tanh_penalty_keeps_the_actor_out_of_saturation() {
     threads();
-    let obs = ObsShape::State { dim: 5 };
+    let obs = ObsSpec::State { dim: 5 };
     let run = |l2: f64| -> f32 {
         let mut c = AgentConfig::preset("default", false).unwrap();
         c.hidden = vec![32, 32];
@@ -822,7 +818,7 @@ fn pre_tanh_penalty_keeps_the_actor_out_of_saturation() {
                 .update_parts(&b, 0, parts(false, true, false), false)
                 .unwrap();
         }
-        let pre = agent.actor_pre_tanh(None, Some(&b.obs_f32), 64).unwrap();
+        let pre = agent.actor_pre_tanh(b.obs.view()).unwrap();
         pre.iter().map(|p| p.abs()).sum::<f32>() / pre.len() as f32
     };
     let (free, reg) = (run(0.0), run(1e-3));
@@ -846,7 +842,7 @@ fn policy_weights_copy_acts_exactly_like_the_source() {
                 c.hidden = vec![16, 16];
                 c
             },
-            ObsShape::State { dim: 5 },
+            ObsSpec::State { dim: 5 },
         ),
     ] {
         let mut src = Agent::new(&cfg, obs, 2, Device::Cpu, 1).unwrap();
@@ -856,18 +852,15 @@ fn policy_weights_copy_acts_exactly_like_the_source() {
         }
         let mut copy = Agent::new(&cfg, obs, 2, Device::Cpu, 2).unwrap();
         let b = random_batch(&mut rng, obs, 2, 1);
-        let (u8s, f32s) = (
-            obs.is_pixels().then_some(&b.obs_u8[..]),
-            (!obs.is_pixels()).then_some(&b.obs_f32[..]),
-        );
-        let want = src.act(u8s, f32s, false, 0).unwrap();
-        assert_ne!(copy.act(u8s, f32s, false, 0).unwrap(), want, "{obs:?}");
+        let one = b.obs.view();
+        let want = src.act(one, false, 0).unwrap();
+        assert_ne!(copy.act(one, false, 0).unwrap(), want, "{obs:?}");
         copy.load_policy_weights(&src.policy_weights()).unwrap();
-        assert_eq!(copy.act(u8s, f32s, false, 0).unwrap(), want, "{obs:?}");
+        assert_eq!(copy.act(one, false, 0).unwrap(), want, "{obs:?}");
         // the weights are a copy: training the source does not move the copy
         let b2 = random_batch(&mut rng, obs, 2, 8);
         src.update(&b2, 1_000_000).unwrap();
-        assert_eq!(copy.act(u8s, f32s, false, 0).unwrap(), want, "{obs:?}");
+        assert_eq!(copy.act(one, false, 0).unwrap(), want, "{obs:?}");
     }
     // weights of another architecture are refused and change nothing
     let cfg = small_pixel_cfg();
@@ -952,13 +945,15 @@ fn format1_checkpoints_load_with_the_same_function() {
             let acts: Vec<f32> = (0..4)
                 .flat_map(|i| {
                     agent
-                        .act(Some(&probe.obs_u8[i * n..(i + 1) * n]), None, false, 0)
+                        .act(
+                            ObsRef::Pixels(&probe.obs.pixels().unwrap()[i * n..(i + 1) * n]),
+                            false,
+                            0,
+                        )
                         .unwrap()
                 })
                 .collect();
-            let q = agent
-                .q_values(Some(&probe.obs_u8), None, &probe.action, 4)
-                .unwrap();
+            let q = agent.q_values(probe.obs.view(), &probe.action).unwrap();
             (acts, q)
         };
         let (a0, q0) = record(&mut agent);
@@ -1002,13 +997,13 @@ fn pixel_q_by_hand_flattens_conv_features_hwc() {
         let agent = Agent::new(&c, obs, 2, Device::Cpu, 4).unwrap();
         let mut rng = AgentRng::new(3);
         let b = random_batch(&mut rng, obs, 2, 3);
-        let got = agent.q_values(Some(&b.obs_u8), None, &b.action, 3).unwrap();
+        let got = agent.q_values(b.obs.view(), &b.action).unwrap();
 
         let (e, q) = (
             params_of(&agent, "encoder", false),
             params_of(&agent, "critic", false),
         );
-        let x = Tensor::from_slice(&b.obs_u8)
+        let x = Tensor::from_slice(b.obs.pixels().unwrap())
             .view([3, 9, 16, 16])
             .to_kind(Kind::Float)
             / 255.0;
@@ -1085,11 +1080,11 @@ fn bf16_critic_head_computes_in_fp32() {
     threads();
     let (c, agent) = bf16_pixel_agent(4);
     shift_critic_param(&agent, "q1.out.bias", 64.0);
-    let obs = agent.obs_shape();
+    let obs = agent.obs_spec();
     let n = 16;
     let mut rng = AgentRng::new(11);
     let b = random_batch(&mut rng, obs, 2, n);
-    let feats = agent.features(Some(&b.obs_u8), None, n).unwrap();
+    let feats = agent.features(b.obs.view()).unwrap();
     assert_eq!(feats.len(), n * c.trunk_dim);
     let got = agent.q_of_features(&feats, &b.action, n).unwrap();
 
@@ -1128,12 +1123,12 @@ fn bf16_critic_head_computes_in_fp32() {
 fn bf16_small_td_error_at_large_q_moves_the_output_bias() {
     threads();
     let (c, mut agent) = bf16_pixel_agent(6);
-    let obs = agent.obs_shape();
+    let obs = agent.obs_spec();
     let mut rng = AgentRng::new(12);
     let mut b = random_batch(&mut rng, obs, 2, 1);
-    let q0 = agent.q_values(Some(&b.obs_u8), None, &b.action, 1).unwrap()[0];
+    let q0 = agent.q_values(b.obs.view(), &b.action).unwrap()[0];
     shift_critic_param(&agent, "q1.out.bias", 64.2 - q0 as f64);
-    let q = agent.q_values(Some(&b.obs_u8), None, &b.action, 1).unwrap()[0];
+    let q = agent.q_values(b.obs.view(), &b.action).unwrap()[0];
     assert!((q - 64.2).abs() < 1e-3, "Q {q}");
     b.discount = vec![0.0];
     b.reward = vec![(q - 0.05) / c.reward_scale as f32];
@@ -1163,14 +1158,14 @@ fn bf16_small_td_error_at_large_q_moves_the_output_bias() {
 /// bootstrap), against a hand computation that uses the smoothing noise the agent drew.
 #[test]
 fn td_target_through_replay_with_smoothing_by_hand() {
-    use ddpg_pixels::replay::{Frame, ObsKind, ReplayBuffer, ReplayConfig};
+    use ddpg_pixels::replay::{ReplayBuffer, ReplayConfig};
     threads();
     let mut c = AgentConfig::preset("default", false).unwrap();
     c.hidden = vec![8, 6];
     c.precision = Precision::Fp32;
     assert!(c.twin_critics && c.target_noise > 0.0 && c.target_noise_follows_schedule);
     assert_eq!(c.n_step, 3);
-    let obs = ObsShape::State { dim: 3 };
+    let obs = ObsSpec::State { dim: 3 };
     let mut agent = Agent::new(&c, obs, 2, Device::Cpu, 5).unwrap();
     let mut rng = AgentRng::new(9);
     for _ in 0..3 {
@@ -1178,7 +1173,7 @@ fn td_target_through_replay_with_smoothing_by_hand() {
     }
     let rcfg = ReplayConfig {
         capacity: 64,
-        obs: ObsKind::State { dim: 3 },
+        obs: ObsSpec::State { dim: 3 },
         frame_stack: 1,
         action_dim: 2,
         n_step: c.n_step,
@@ -1188,20 +1183,20 @@ fn td_target_through_replay_with_smoothing_by_hand() {
     let s = |k: usize| [0.1 * k as f32, -0.2 * k as f32, 0.05 * (k * k) as f32];
     let a = |k: usize| [0.3 - 0.1 * k as f32, 0.2 * k as f32 - 0.5];
     // Episode A (ids 0-4): four steps, cut by the time limit (discount 1, last).
-    replay.start_episode(Frame::State(&s(0))).unwrap();
+    replay.start_episode(ObsRef::State(&s(0))).unwrap();
     let ra = [1.0f32, 2.0, 3.0, 4.0];
     for k in 1..=4 {
         replay
-            .push(&a(k), ra[k - 1], 1.0, Frame::State(&s(k)), k == 4)
+            .push(&a(k), ra[k - 1], 1.0, ObsRef::State(&s(k)), k == 4)
             .unwrap();
     }
     // Episode B (ids 5-7): two steps, the second a true terminal (discount 0).
-    replay.start_episode(Frame::State(&s(10))).unwrap();
+    replay.start_episode(ObsRef::State(&s(10))).unwrap();
     replay
-        .push(&a(11), 5.0, 1.0, Frame::State(&s(11)), false)
+        .push(&a(11), 5.0, 1.0, ObsRef::State(&s(11)), false)
         .unwrap();
     replay
-        .push(&a(12), 6.0, 0.0, Frame::State(&s(12)), true)
+        .push(&a(12), 6.0, 0.0, ObsRef::State(&s(12)), true)
         .unwrap();
     let ids = [0u64, 2, 5, 6];
     let mut batch = Batch::new(&rcfg, ids.len());

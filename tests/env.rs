@@ -1,7 +1,7 @@
 //! Environment behaviour: rewards, resets, physics, pixels, wrappers, errors.
 
 use ddpg_pixels::env::cartpole::Cartpole;
-use ddpg_pixels::env::{Env, EnvConfig, EnvError, ObsMode, Observation, ObservationSpec};
+use ddpg_pixels::env::{Env, EnvConfig, EnvError, Obs, ObsMode, ObsSpec};
 use ddpg_pixels::render::{GlChoice, RenderQuality};
 
 fn state_env(task: &str, repeat: usize) -> Env {
@@ -294,7 +294,7 @@ fn same_seed_same_rewards() {
 
 // ---- pixels -----------------------------------------------------------------------------
 
-fn frame(obs: &Observation, k: usize, size: usize) -> &[u8] {
+fn frame(obs: &Obs, k: usize, size: usize) -> &[u8] {
     let n = 3 * size * size;
     &obs.pixels().unwrap()[k * n..(k + 1) * n]
 }
@@ -305,7 +305,7 @@ fn pixels_show_the_cart_and_change_when_it_moves() {
     let mut env = pixel_env(GlChoice::Auto, s);
     assert_eq!(
         env.observation_spec(),
-        ObservationSpec::Pixels {
+        ObsSpec::Pixels {
             channels: 9,
             height: 64,
             width: 64
@@ -634,7 +634,7 @@ fn pendulum_model_is_the_suites() {
     let mass: f64 = m.body_mass().iter().sum();
     assert!((mass - 1.0).abs() < 1e-12, "total mass {mass}");
     assert_eq!(env.episode_agent_steps(), 1000);
-    assert_eq!(env.observation_spec(), ObservationSpec::State { dim: 3 });
+    assert_eq!(env.observation_spec(), ObsSpec::State { dim: 3 });
     // Loading wrote no MUJOCO_LOG.TXT into the working directory.
     assert!(!std::path::Path::new("MUJOCO_LOG.TXT").exists());
 }

@@ -2,7 +2,7 @@
 //! transition's stacked observation and next observation explicitly.
 
 use ddpg_pixels::replay::{
-    Batch, Frame, ObsKind, ReplayBuffer, ReplayConfig, ReplayError, ReplayRng,
+    Batch, Obs, ObsRef, ObsSpec, ReplayBuffer, ReplayConfig, ReplayError, ReplayRng,
 };
 use proptest::prelude::*;
 use rand::SeedableRng;
@@ -160,14 +160,17 @@ impl Reference {
 fn obs_row(cfg: &ReplayConfig, batch: &Batch, row: usize, next: bool) -> Vec<f32> {
     let ol = cfg.obs_len();
     let range = row * ol..(row + 1) * ol;
-    match (cfg.obs, next) {
-        (ObsKind::Pixels { .. }, false) => batch.obs_u8[range].iter().map(|&x| x as f32).collect(),
-        (ObsKind::Pixels { .. }, true) => {
-            batch.next_obs_u8[range].iter().map(|&x| x as f32).collect()
-        }
-        (ObsKind::State { .. }, false) => batch.obs_f32[range].to_vec(),
-        (ObsKind::State { .. }, true) => batch.next_obs_f32[range].to_vec(),
+    let obs = if next { &batch.next_obs } else { &batch.obs };
+    match (cfg.obs, obs) {
+        (ObsSpec::Pixels { .. }, Obs::Pixels(o)) => o[range].iter().map(|&x| x as f32).collect(),
+        (ObsSpec::State { .. }, Obs::State(o)) => o[range].to_vec(),
+        _ => panic!("batch of another kind than the buffer"),
     }
+}
+
+/// The bytes of a pixel batch's observations.
+fn px(obs: &Obs) -> &[u8] {
+    obs.pixels().expect("a pixel batch")
 }
 
 fn close(a: f32, b: f32) -> bool {
@@ -196,7 +199,7 @@ impl Sim {
 
     /// A frame unique to its slot, tagged with its episode.
     fn frame(&self) -> (Vec<u8>, Vec<f32>) {
-        let len = self.cfg.obs.frame_len();
+        let len = self.cfg.obs.numel();
         let bytes: Vec<u8> = (0..len)
             .map(|i| match i {
                 0 => self.slot as u8,
@@ -213,8 +216,8 @@ impl Sim {
         self.episode += 1;
         let (bytes, floats) = self.frame();
         match self.cfg.obs {
-            ObsKind::Pixels { .. } => self.buf.start_episode(Frame::Pixels(&bytes)).unwrap(),
-            ObsKind::State { .. } => self.buf.start_episode(Frame::State(&floats)).unwrap(),
+            ObsSpec::Pixels { .. } => self.buf.start_episode(ObsRef::Pixels(&bytes)).unwrap(),
+            ObsSpec::State { .. } => self.buf.start_episode(ObsRef::State(&floats)).unwrap(),
         }
         self.reference.start_episode(floats);
         self.slot += 1;
@@ -226,13 +229,13 @@ impl Sim {
             .collect();
         let (bytes, floats) = self.frame();
         match self.cfg.obs {
-            ObsKind::Pixels { .. } => self
+            ObsSpec::Pixels { .. } => self
                 .buf
-                .push(&action, reward, discount, Frame::Pixels(&bytes), last)
+                .push(&action, reward, discount, ObsRef::Pixels(&bytes), last)
                 .unwrap(),
-            ObsKind::State { .. } => self
+            ObsSpec::State { .. } => self
                 .buf
-                .push(&action, reward, discount, Frame::State(&floats), last)
+                .push(&action, reward, discount, ObsRef::State(&floats), last)
                 .unwrap(),
         }
         self.reference.push(&action, reward, discount, floats, last);
@@ -314,9 +317,9 @@ proptest! {
         seed in any::<u64>(),
     ) {
         let obs = if pixels {
-            ObsKind::Pixels { channels: 3, height: 2, width: 2 }
+            ObsSpec::Pixels { channels: 3, height: 2, width: 2 }
         } else {
-            ObsKind::State { dim: 4 }
+            ObsSpec::State { dim: 4 }
         };
         let cfg = ReplayConfig { capacity, obs, frame_stack, action_dim, n_step, gamma };
         let mut sim = Sim::new(cfg.clone());
@@ -355,11 +358,11 @@ fn tiny_pixels(capacity: usize, n_step: usize, gamma: f32) -> ReplayConfig {
 
 /// Pushes an episode of 1x1 RGB frames whose bytes are `base + t`; returns the frame values.
 fn push_episode(buf: &mut ReplayBuffer, base: u8, rewards: &[f32], discounts: &[f32], last: bool) {
-    buf.start_episode(Frame::Pixels(&[base; 3])).unwrap();
+    buf.start_episode(ObsRef::Pixels(&[base; 3])).unwrap();
     for (t, (&r, &d)) in rewards.iter().zip(discounts).enumerate() {
         let f = [base + t as u8 + 1; 3];
         let is_last = last && t + 1 == rewards.len();
-        buf.push(&[t as f32], r, d, Frame::Pixels(&f), is_last)
+        buf.push(&[t as f32], r, d, ObsRef::Pixels(&f), is_last)
             .unwrap();
     }
 }
@@ -379,8 +382,8 @@ fn episode_start_repeats_first_frame() {
     let rows: Vec<(Vec<u8>, Vec<u8>)> = (0..4)
         .map(|r| {
             (
-                frames_of(&b.obs_u8[r * 9..(r + 1) * 9]),
-                frames_of(&b.next_obs_u8[r * 9..(r + 1) * 9]),
+                frames_of(&px(&b.obs)[r * 9..(r + 1) * 9]),
+                frames_of(&px(&b.next_obs)[r * 9..(r + 1) * 9]),
             )
         })
         .collect();
@@ -393,8 +396,8 @@ fn episode_start_repeats_first_frame() {
     push_episode(&mut buf, 50, &[0.0; 2], &[1.0; 2], true);
     assert_eq!(buf.ids().collect::<Vec<_>>(), vec![0, 1, 2, 3, 5, 6]);
     buf.fetch(5, &mut b, 0).unwrap();
-    assert_eq!(frames_of(&b.obs_u8[..9]), vec![50, 50, 50]);
-    assert_eq!(frames_of(&b.next_obs_u8[..9]), vec![50, 50, 51]);
+    assert_eq!(frames_of(&px(&b.obs)[..9]), vec![50, 50, 50]);
+    assert_eq!(frames_of(&px(&b.next_obs)[..9]), vec![50, 50, 51]);
     assert!(matches!(
         buf.fetch(4, &mut b, 0),
         Err(ReplayError::NotAvailable { id: 4 })
@@ -411,26 +414,26 @@ fn wrap_around_drops_incomplete_stacks() {
     assert_eq!(buf.len(), 3);
     let mut b = Batch::new(&cfg, 1);
     buf.fetch(17, &mut b, 0).unwrap();
-    assert_eq!(frames_of(&b.obs_u8), vec![15, 16, 17]);
-    assert_eq!(frames_of(&b.next_obs_u8), vec![16, 17, 18]);
+    assert_eq!(frames_of(px(&b.obs)), vec![15, 16, 17]);
+    assert_eq!(frames_of(px(&b.next_obs)), vec![16, 17, 18]);
     // A new episode overwrites the oldest slots, closing the open one as a truncation;
     // transitions whose stacks lost a frame disappear, and the new episode's stacks repeat
     // its own first frame.
-    buf.start_episode(Frame::Pixels(&[100; 3])).unwrap();
+    buf.start_episode(ObsRef::Pixels(&[100; 3])).unwrap();
     assert_eq!(buf.ids().collect::<Vec<_>>(), vec![18, 19]);
-    buf.push(&[0.0], 1.0, 1.0, Frame::Pixels(&[101; 3]), false)
+    buf.push(&[0.0], 1.0, 1.0, ObsRef::Pixels(&[101; 3]), false)
         .unwrap();
     assert_eq!(buf.ids().collect::<Vec<_>>(), vec![19, 21]);
     buf.fetch(19, &mut b, 0).unwrap();
-    assert_eq!(frames_of(&b.obs_u8), vec![17, 18, 19]);
-    assert_eq!(frames_of(&b.next_obs_u8), vec![18, 19, 20]);
-    buf.push(&[0.0], 1.0, 1.0, Frame::Pixels(&[102; 3]), true)
+    assert_eq!(frames_of(px(&b.obs)), vec![17, 18, 19]);
+    assert_eq!(frames_of(px(&b.next_obs)), vec![18, 19, 20]);
+    buf.push(&[0.0], 1.0, 1.0, ObsRef::Pixels(&[102; 3]), true)
         .unwrap();
     assert_eq!(buf.ids().collect::<Vec<_>>(), vec![21, 22]);
     assert!(!buf.contains(19));
     buf.fetch(22, &mut b, 0).unwrap();
-    assert_eq!(frames_of(&b.obs_u8), vec![100, 100, 101]);
-    assert_eq!(frames_of(&b.next_obs_u8), vec![100, 101, 102]);
+    assert_eq!(frames_of(px(&b.obs)), vec![100, 100, 101]);
+    assert_eq!(frames_of(px(&b.next_obs)), vec![100, 101, 102]);
     // Capacity is a hard bound.
     for i in 0..50u8 {
         push_episode(&mut buf, i, &[1.0; 3], &[1.0; 3], true);
@@ -457,9 +460,9 @@ fn n_step_truncates_at_time_limit() {
     assert!(close(b.discount[2], gamma.powi(2)));
     assert!(close(b.discount[3], gamma));
     // The truncated windows bootstrap from the episode's final observation.
-    assert_eq!(frames_of(&b.next_obs_u8[2 * 9..3 * 9]), vec![2, 3, 4]);
-    assert_eq!(frames_of(&b.next_obs_u8[3 * 9..4 * 9]), vec![2, 3, 4]);
-    assert_eq!(frames_of(&b.next_obs_u8[..9]), vec![1, 2, 3]);
+    assert_eq!(frames_of(&px(&b.next_obs)[2 * 9..3 * 9]), vec![2, 3, 4]);
+    assert_eq!(frames_of(&px(&b.next_obs)[3 * 9..4 * 9]), vec![2, 3, 4]);
+    assert_eq!(frames_of(&px(&b.next_obs)[..9]), vec![1, 2, 3]);
     // The open second episode (slots 5..=9) has only its first two windows complete.
     assert_eq!(buf.ids().collect::<Vec<_>>(), vec![0, 1, 2, 3, 5, 6]);
     assert!(!buf.contains(4));
@@ -491,16 +494,16 @@ fn terminal_zeroes_the_bootstrap() {
 fn state_observations_use_the_same_interface() {
     let cfg = ReplayConfig::state(10, 2, 1);
     let mut buf = ReplayBuffer::new(cfg.clone()).unwrap();
-    buf.start_episode(Frame::State(&[0.0, 0.5])).unwrap();
-    buf.push(&[0.3], 1.0, 1.0, Frame::State(&[1.0, 1.5]), false)
+    buf.start_episode(ObsRef::State(&[0.0, 0.5])).unwrap();
+    buf.push(&[0.3], 1.0, 1.0, ObsRef::State(&[1.0, 1.5]), false)
         .unwrap();
-    buf.push(&[-0.3], 2.0, 0.0, Frame::State(&[2.0, 2.5]), true)
+    buf.push(&[-0.3], 2.0, 0.0, ObsRef::State(&[2.0, 2.5]), true)
         .unwrap();
     let mut b = Batch::new(&cfg, 2);
-    assert!(b.obs_u8.is_empty());
+    assert!(b.obs.pixels().is_none());
     buf.sample_ids(&[0, 1], &mut b).unwrap();
-    assert_eq!(b.obs_f32, vec![0.0, 0.5, 1.0, 1.5]);
-    assert_eq!(b.next_obs_f32, vec![1.0, 1.5, 2.0, 2.5]);
+    assert_eq!(b.obs, Obs::State(vec![0.0, 0.5, 1.0, 1.5]));
+    assert_eq!(b.next_obs, Obs::State(vec![1.0, 1.5, 2.0, 2.5]));
     assert_eq!(b.action, vec![0.3, -0.3]);
     assert_eq!(b.reward, vec![1.0, 2.0]);
     assert_eq!(b.discount, vec![0.99, 0.0]);
@@ -510,7 +513,7 @@ fn state_observations_use_the_same_interface() {
 fn bad_input_is_an_error_and_changes_nothing() {
     let cfg = tiny_pixels(10, 1, 0.99);
     let mut buf = ReplayBuffer::new(cfg.clone()).unwrap();
-    let f = Frame::Pixels(&[1, 2, 3]);
+    let f = ObsRef::Pixels(&[1, 2, 3]);
     assert!(matches!(
         buf.push(&[0.0], 0.0, 1.0, f, false),
         Err(ReplayError::NoOpenEpisode)
@@ -518,12 +521,12 @@ fn bad_input_is_an_error_and_changes_nothing() {
     buf.start_episode(f).unwrap();
     let errs = [
         buf.push(&[0.0, 1.0], 0.0, 1.0, f, false).unwrap_err(),
-        buf.push(&[0.0], 0.0, 1.0, Frame::Pixels(&[1, 2]), false)
+        buf.push(&[0.0], 0.0, 1.0, ObsRef::Pixels(&[1, 2]), false)
             .unwrap_err(),
-        buf.push(&[0.0], 0.0, 1.0, Frame::State(&[1.0, 2.0, 3.0]), false)
+        buf.push(&[0.0], 0.0, 1.0, ObsRef::State(&[1.0, 2.0, 3.0]), false)
             .unwrap_err(),
         buf.push(&[0.0], f32::NAN, 1.0, f, false).unwrap_err(),
-        buf.start_episode(Frame::Pixels(&[0; 4])).unwrap_err(),
+        buf.start_episode(ObsRef::Pixels(&[0; 4])).unwrap_err(),
     ];
     assert!(matches!(
         errs[0],
@@ -675,13 +678,13 @@ fn save_load_resumes_identically() {
             assert_eq!(b, b2);
         }
         // Both continue the open episode identically.
-        let frame = vec![7u8; cfg.obs.frame_len()];
-        let framef = vec![7.0f32; cfg.obs.frame_len()];
+        let frame = vec![7u8; cfg.obs.numel()];
+        let framef = vec![7.0f32; cfg.obs.numel()];
         let action = vec![0.1; cfg.action_dim];
         for x in [&mut buf, &mut loaded] {
             let f = match cfg.obs {
-                ObsKind::Pixels { .. } => Frame::Pixels(&frame),
-                ObsKind::State { .. } => Frame::State(&framef),
+                ObsSpec::Pixels { .. } => ObsRef::Pixels(&frame),
+                ObsSpec::State { .. } => ObsRef::State(&framef),
             };
             x.push(&action, 1.0, 1.0, f, true).unwrap();
         }

@@ -5,7 +5,7 @@
 use ddpg_pixels::env::cheetah::Cheetah;
 use ddpg_pixels::env::finger::Finger;
 use ddpg_pixels::env::walker::Walker;
-use ddpg_pixels::env::{Env, EnvConfig, ObsMode, ObservationSpec, mujoco_log};
+use ddpg_pixels::env::{Env, EnvConfig, ObsMode, ObsSpec, mujoco_log};
 use ddpg_pixels::render::{GlChoice, RenderQuality};
 use mujoco_rs::mujoco_c::mjtDisableBit;
 use mujoco_rs::prelude::{MjtCamLight, MjtObjBase};
@@ -190,11 +190,7 @@ fn state_dims_and_action_repeats() {
         ("walker_walk", 24, 2, 2),
     ] {
         let mut env = state_env(task);
-        assert_eq!(
-            env.observation_spec(),
-            ObservationSpec::State { dim },
-            "{task}"
-        );
+        assert_eq!(env.observation_spec(), ObsSpec::State { dim }, "{task}");
         assert_eq!(env.task().state_dim(), dim, "{task}");
         let ts = env.reset(Some(0)).unwrap();
         assert_eq!(ts.observation.state().unwrap().len(), dim, "{task}");
@@ -241,7 +237,7 @@ fn check_pixels(task: &str, camera: &str, pose_a: &[(&str, f64)], pose_b: &[(&st
     assert_eq!(env.task().camera(), camera);
     assert_eq!(
         env.observation_spec(),
-        ObservationSpec::Pixels {
+        ObsSpec::Pixels {
             channels: 9,
             height: s,
             width: s

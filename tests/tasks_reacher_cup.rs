@@ -6,7 +6,7 @@ use std::f64::consts::PI;
 
 use ddpg_pixels::env::ball_in_cup::BallInCup;
 use ddpg_pixels::env::reacher::{BIG_TARGET, Reacher, SMALL_TARGET};
-use ddpg_pixels::env::{Env, EnvConfig, ObsMode, ObservationSpec, Task, load_model};
+use ddpg_pixels::env::{Env, EnvConfig, ObsMode, ObsSpec, Task, load_model};
 use ddpg_pixels::render::{GlChoice, Physics, RenderQuality};
 use mujoco_rs::mujoco_c::mjtDisableBit;
 use mujoco_rs::prelude::{MjData, MjModel, MjtObjBase};
@@ -163,7 +163,7 @@ fn reacher_model_is_the_suites() {
     assert_eq!(task.camera(), "fixed");
     assert_eq!(task.sub_steps(), 1);
     assert_eq!(task.default_action_repeat(true), 4);
-    assert_eq!(env.observation_spec(), ObservationSpec::State { dim: 6 });
+    assert_eq!(env.observation_spec(), ObsSpec::State { dim: 6 });
     assert_eq!(env.episode_agent_steps(), 1000);
 }
 
@@ -385,7 +385,7 @@ fn reacher_pixels_show_arm_and_target() {
     let mut env = make("reacher_easy", ObsMode::Pixels, 1);
     assert_eq!(
         env.observation_spec(),
-        ObservationSpec::Pixels {
+        ObsSpec::Pixels {
             channels: 9,
             height: 64,
             width: 64
@@ -514,7 +514,7 @@ fn cup_model_is_the_suites() {
     assert_eq!(task.camera(), "cam0");
     assert_eq!(task.sub_steps(), 10);
     assert_eq!(task.default_action_repeat(true), 4);
-    assert_eq!(env.observation_spec(), ObservationSpec::State { dim: 8 });
+    assert_eq!(env.observation_spec(), ObsSpec::State { dim: 8 });
     assert_eq!(env.episode_agent_steps(), 1000);
 }
 

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use super::noise::AgentRng;
-use super::{Agent, AgentConfig, AgentError, ObsShape};
+use super::{Agent, AgentConfig, AgentError, ObsSpec};
 
 const FORMAT: &str = "ddpg-pixels/agent-checkpoint";
 /// 2: conv features flattened in (H, W, C) order (1: (C, H, W); still read, see [`migrate_v1`]).
@@ -23,7 +23,7 @@ const VERSION: u32 = 2;
 struct Meta {
     format: String,
     version: u32,
-    obs: ObsShape,
+    obs: ObsSpec,
     action_dim: usize,
     layouts: Vec<GroupLayout>,
     /// For information (the loading agent keeps its own hyperparameters).

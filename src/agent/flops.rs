@@ -8,7 +8,7 @@
 //! This is the usual count behind "fraction of peak" figures; it lets
 //! `cargo bench --bench update` print achieved GFLOP/s next to the matrix-product peak.
 
-use super::ObsShape;
+use super::ObsSpec;
 use super::config::AgentConfig;
 use super::networks::conv_sizes;
 
@@ -26,11 +26,11 @@ pub struct Macs {
 }
 
 /// Forward multiply-adds per sample of each network of an agent with `cfg` on `obs`.
-pub fn macs(cfg: &AgentConfig, obs: ObsShape, action_dim: usize) -> Macs {
+pub fn macs(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize) -> Macs {
     // (encoder, first conv, encoder output width, the DrQ-v2 actor trunk's multiply-adds)
     let (encoder, first_conv, feat, actor_trunk) = match obs {
-        ObsShape::State { dim } => (0.0, 0.0, dim as f64, 0.0),
-        ObsShape::Pixels {
+        ObsSpec::State { dim } => (0.0, 0.0, dim as f64, 0.0),
+        ObsSpec::Pixels {
             channels,
             height,
             width,
@@ -84,7 +84,7 @@ pub fn macs(cfg: &AgentConfig, obs: ObsShape, action_dim: usize) -> Macs {
 
 /// FLOPs of one update at batch size `batch` (critic step, actor step, target pass), averaged
 /// over `policy_delay` (the actor step runs on one update in `policy_delay`).
-pub fn update_flops(cfg: &AgentConfig, obs: ObsShape, action_dim: usize, batch: usize) -> f64 {
+pub fn update_flops(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize, batch: usize) -> f64 {
     let m = macs(cfg, obs, action_dim);
     let heads = if cfg.twin_critics { 2.0 } else { 1.0 };
     // Encoder backward: 2x forward, but 1x for the first conv (weights only).
@@ -123,7 +123,7 @@ mod tests {
         c.twin_critics = false;
         c.separate_encoders = false;
         c.policy_delay = 1;
-        let obs = ObsShape::Pixels {
+        let obs = ObsSpec::Pixels {
             channels: 3,
             height: 9,
             width: 9,
@@ -156,7 +156,7 @@ mod tests {
     fn the_default_pixel_update_is_about_ten_gflop_at_batch_64() {
         // 3 convs on 9x64x64: 31*31*32*81 + 29*29*32*288 + 27*27*32*288 multiply-adds.
         let c = AgentConfig::preset("default", true).unwrap();
-        let obs = ObsShape::Pixels {
+        let obs = ObsSpec::Pixels {
             channels: 9,
             height: 64,
             width: 64,
@@ -172,7 +172,7 @@ mod tests {
     #[test]
     fn state_agents_have_no_encoder_work() {
         let c = AgentConfig::preset("default", false).unwrap();
-        let m = macs(&c, ObsShape::State { dim: 5 }, 1);
+        let m = macs(&c, ObsSpec::State { dim: 5 }, 1);
         assert_eq!((m.encoder, m.first_conv), (0.0, 0.0));
         // 5 -> 400 -> (400 + 1) -> 300 -> 1
         assert_eq!(m.critic_head, 5.0 * 400.0 + 401.0 * 300.0 + 300.0);

@@ -67,8 +67,9 @@ pub enum AgentError {
 }
 
 /// What the agent observes: the env's observation spec (stacked u8 frames, channel-first, or
-/// an f32 state vector), so that an env's spec is the agent's input shape as it is.
-pub use crate::env::ObservationSpec as ObsShape;
+/// an f32 state vector) is the agent's input shape as it is; inputs are [`ObsRef`]s, a batch
+/// of `n` observations being one view over their concatenated data.
+pub use crate::obs::{Obs, ObsRef, ObsSpec};
 
 /// Losses and mean Q of one update (NaN where not fetched or not computed this update).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -194,7 +195,7 @@ pub struct PolicyWeights {
 /// The DDPG agent.
 pub struct Agent {
     cfg: AgentConfig,
-    obs: ObsShape,
+    obs: ObsSpec,
     action_dim: usize,
     device: Device,
     encoder: Encoder,
@@ -268,7 +269,7 @@ impl Agent {
     /// Builds the networks (weights from `seed`), their targets and optimisers on `device`.
     pub fn new(
         cfg: &AgentConfig,
-        obs: ObsShape,
+        obs: ObsSpec,
         action_dim: usize,
         device: Device,
         seed: u64,
@@ -279,7 +280,7 @@ impl Agent {
                 "action_dim and observation size must be > 0".into(),
             ));
         }
-        if let ObsShape::Pixels { height, width, .. } = obs {
+        if let ObsSpec::Pixels { height, width, .. } = obs {
             let k = cfg.conv_kernel;
             if height < k || width < k {
                 return Err(AgentError::Config(format!(
@@ -369,7 +370,7 @@ impl Agent {
     }
 
     /// The observation shape.
-    pub fn obs_shape(&self) -> ObsShape {
+    pub fn obs_spec(&self) -> ObsSpec {
         self.obs
     }
 
@@ -439,21 +440,32 @@ impl Agent {
         v
     }
 
-    fn obs_tensor(
-        &self,
-        u8s: Option<&[u8]>,
-        f32s: Option<&[f32]>,
-        n: usize,
-    ) -> Result<Tensor, AgentError> {
+    /// How many observations `obs` holds: its length over the observation size, which must
+    /// divide it and be of the agent's kind (`what` names the caller in the error).
+    fn obs_count(&self, obs: ObsRef, what: &str) -> Result<usize, AgentError> {
+        let m = self.obs.numel();
+        if !obs.is_kind_of(self.obs) || obs.is_empty() || obs.len() % m != 0 {
+            return Err(AgentError::Shape(format!(
+                "{what}: expected {} observations of {m} numbers each, got {} {} numbers",
+                self.obs.kind_name(),
+                obs.len(),
+                obs.kind_name()
+            )));
+        }
+        Ok(obs.len() / m)
+    }
+
+    fn obs_tensor(&self, obs: ObsRef, n: usize) -> Result<Tensor, AgentError> {
         let b = n as i64;
-        match self.obs {
-            ObsShape::Pixels {
-                channels,
-                height,
-                width,
-            } => {
-                let d = u8s
-                    .ok_or_else(|| AgentError::Shape("pixel agent needs u8 observations".into()))?;
+        match (self.obs, obs) {
+            (
+                ObsSpec::Pixels {
+                    channels,
+                    height,
+                    width,
+                },
+                ObsRef::Pixels(d),
+            ) => {
                 if d.len() != n * self.obs.numel() {
                     return Err(AgentError::Shape(format!(
                         "pixel observations: expected {} bytes ({n} x {channels}x{height}x{width}), got {}",
@@ -467,10 +479,7 @@ impl Agent {
                     self.device,
                 ))
             }
-            ObsShape::State { dim } => {
-                let d = f32s.ok_or_else(|| {
-                    AgentError::Shape("state agent needs f32 observations".into())
-                })?;
+            (ObsSpec::State { dim }, ObsRef::State(d)) => {
                 if d.len() != n * dim {
                     return Err(AgentError::Shape(format!(
                         "state observations: expected {} floats ({n} x {dim}), got {}",
@@ -482,20 +491,20 @@ impl Agent {
                     .view([b, dim as i64])
                     .to_device(self.device))
             }
+            (ObsSpec::Pixels { .. }, ObsRef::State(_)) => Err(AgentError::Shape(
+                "pixel agent needs u8 observations".into(),
+            )),
+            (ObsSpec::State { .. }, ObsRef::Pixels(_)) => Err(AgentError::Shape(
+                "state agent needs f32 observations".into(),
+            )),
         }
     }
 
-    /// Action for one observation (pixels: `obs_u8`, C*H*W bytes; state: `obs_f32`), with
+    /// Action for one observation (C*H*W bytes for pixels, the state vector for state), with
     /// exploration noise when `explore`, clamped to [-1, 1]. `step` (env steps so far) drives
     /// the Gaussian std schedule.
-    pub fn act(
-        &mut self,
-        obs_u8: Option<&[u8]>,
-        obs_f32: Option<&[f32]>,
-        explore: bool,
-        step: u64,
-    ) -> Result<Vec<f32>, AgentError> {
-        let x = self.obs_tensor(obs_u8, obs_f32, 1)?;
+    pub fn act(&mut self, obs: ObsRef, explore: bool, step: u64) -> Result<Vec<f32>, AgentError> {
+        let x = self.obs_tensor(obs, 1)?;
         let mu = self.policy_pre_tanh(&x).tanh();
         let mu: Vec<f32> = Vec::try_from(mu.to_device(Device::Cpu).view([-1]))?;
         let mut out = mu;
@@ -575,12 +584,15 @@ impl Agent {
         chk("reward", batch.reward.len(), n)?;
         chk("discount", batch.discount.len(), n)?;
         let m = n * self.obs.numel();
-        if self.obs.is_pixels() {
-            chk("obs_u8", batch.obs_u8.len(), m)?;
-            chk("next_obs_u8", batch.next_obs_u8.len(), m)?;
-        } else {
-            chk("obs_f32", batch.obs_f32.len(), m)?;
-            chk("next_obs_f32", batch.next_obs_f32.len(), m)?;
+        for (what, o) in [("obs", &batch.obs), ("next_obs", &batch.next_obs)] {
+            if !o.view().is_kind_of(self.obs) {
+                return Err(AgentError::Shape(format!(
+                    "batch.{what}: expected {} observations, got {}",
+                    self.obs.kind_name(),
+                    o.view().kind_name()
+                )));
+            }
+            chk(what, o.len(), m)?;
         }
         Ok(())
     }
@@ -610,12 +622,16 @@ impl Agent {
         let b = n as i64;
         let a = self.action_dim as i64;
         let dev = self.device;
-        let (obs, next_obs) = match self.obs {
-            ObsShape::Pixels {
-                channels,
-                height,
-                width,
-            } if self.cfg.augment => {
+        let (obs, next_obs) = match (self.obs, &batch.obs, &batch.next_obs) {
+            (
+                ObsSpec::Pixels {
+                    channels,
+                    height,
+                    width,
+                },
+                Obs::Pixels(obs),
+                Obs::Pixels(next_obs),
+            ) if self.cfg.augment => {
                 let hi = 2 * self.cfg.augment_pad as u64 + 1;
                 let sh: Vec<(usize, usize)> = (0..2 * n)
                     .map(|_| (self.rng.below(hi) as usize, self.rng.below(hi) as usize))
@@ -627,14 +643,11 @@ impl Agent {
                     let v = random_shift_host(src, dims, s, pad);
                     Tensor::from_slice(&v).view(shape).to_device(dev)
                 };
-                (
-                    up(&batch.obs_u8, &sh[..n]),
-                    up(&batch.next_obs_u8, &sh[n..]),
-                )
+                (up(obs, &sh[..n]), up(next_obs, &sh[n..]))
             }
             _ => (
-                self.obs_tensor(Some(&batch.obs_u8), Some(&batch.obs_f32), n)?,
-                self.obs_tensor(Some(&batch.next_obs_u8), Some(&batch.next_obs_f32), n)?,
+                self.obs_tensor(batch.obs.view(), n)?,
+                self.obs_tensor(batch.next_obs.view(), n)?,
             ),
         };
         // Small per-sample inputs in one upload: reward, discount, action, target noise.
@@ -688,15 +701,11 @@ impl Agent {
         })
     }
 
-    /// The actor's output before its tanh for `n` observations (online networks, evaluation
-    /// mode): how deep in saturation the policy is. For tests and diagnostics.
-    pub fn actor_pre_tanh(
-        &self,
-        obs_u8: Option<&[u8]>,
-        obs_f32: Option<&[f32]>,
-        n: usize,
-    ) -> Result<Vec<f32>, AgentError> {
-        let x = self.obs_tensor(obs_u8, obs_f32, n)?;
+    /// The actor's output before its tanh for a batch of observations (online networks,
+    /// evaluation mode): how deep in saturation the policy is. For tests and diagnostics.
+    pub fn actor_pre_tanh(&self, obs: ObsRef) -> Result<Vec<f32>, AgentError> {
+        let n = self.obs_count(obs, "actor_pre_tanh")?;
+        let x = self.obs_tensor(obs, n)?;
         let pre = self.policy_pre_tanh(&x);
         Ok(Vec::try_from(pre.to_device(Device::Cpu).view([-1]))?)
     }
@@ -734,23 +743,18 @@ impl Agent {
         Ok((Vec::try_from(y.to_device(Device::Cpu).view([-1]))?, noise))
     }
 
-    /// Q(s, a) of the online first critic head in evaluation mode, for `n` observations
-    /// (`obs_u8` or `obs_f32`) and `n * action_dim` actions.
-    pub fn q_values(
-        &self,
-        obs_u8: Option<&[u8]>,
-        obs_f32: Option<&[f32]>,
-        action: &[f32],
-        n: usize,
-    ) -> Result<Vec<f32>, AgentError> {
-        if n == 0 || action.len() != n * self.action_dim {
+    /// Q(s, a) of the online first critic head in evaluation mode, for a batch of `n`
+    /// observations and `n * action_dim` actions.
+    pub fn q_values(&self, obs: ObsRef, action: &[f32]) -> Result<Vec<f32>, AgentError> {
+        let n = self.obs_count(obs, "q_values")?;
+        if action.len() != n * self.action_dim {
             return Err(AgentError::Shape(format!(
                 "q_values: expected {} actions for {n} observations, got {}",
                 n * self.action_dim,
                 action.len()
             )));
         }
-        let x = self.obs_tensor(obs_u8, obs_f32, n)?;
+        let x = self.obs_tensor(obs, n)?;
         let a = Tensor::from_slice(action)
             .view([n as i64, self.action_dim as i64])
             .to_device(self.device);
@@ -761,16 +765,12 @@ impl Agent {
         Ok(Vec::try_from(q.to_device(Device::Cpu).view([-1]))?)
     }
 
-    /// The critic encoder's output for `n` observations (`obs_u8` or `obs_f32`), evaluation
-    /// mode, as `n * feature_dim` fp32 numbers: the trunk's output, the flattened conv
-    /// features without a trunk, the state vector (after its batch norm) for state.
-    pub fn features(
-        &self,
-        obs_u8: Option<&[u8]>,
-        obs_f32: Option<&[f32]>,
-        n: usize,
-    ) -> Result<Vec<f32>, AgentError> {
-        let x = self.obs_tensor(obs_u8, obs_f32, n)?;
+    /// The critic encoder's output for a batch of `n` observations, evaluation mode, as
+    /// `n * feature_dim` fp32 numbers: the trunk's output, the flattened conv features without
+    /// a trunk, the state vector (after its batch norm) for state.
+    pub fn features(&self, obs: ObsRef) -> Result<Vec<f32>, AgentError> {
+        let n = self.obs_count(obs, "features")?;
+        let x = self.obs_tensor(obs, n)?;
         let f = tch::no_grad(|| self.encoder.forward(&self.enc.online, &x, false));
         Ok(Vec::try_from(
             f.to_kind(Kind::Float).to_device(Device::Cpu).view([-1]),

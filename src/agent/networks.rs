@@ -3,7 +3,7 @@
 
 use tch::{Kind, Tensor};
 
-use super::ObsShape;
+use super::ObsSpec;
 use super::config::{AgentConfig, PixelRange};
 use super::params::{Builder, Init, ParamSet};
 
@@ -179,13 +179,13 @@ pub enum Encoder {
 
 impl Encoder {
     /// Declares the encoder's parameters in `b`.
-    pub fn build(cfg: &AgentConfig, obs: &ObsShape, b: &mut Builder, ck: Kind) -> Encoder {
+    pub fn build(cfg: &AgentConfig, obs: &ObsSpec, b: &mut Builder, ck: Kind) -> Encoder {
         match *obs {
-            ObsShape::State { dim } => Encoder::State {
+            ObsSpec::State { dim } => Encoder::State {
                 bn: cfg.batch_norm.then(|| bn(b, "bn_in", dim as i64)),
                 dim: dim as i64,
             },
-            ObsShape::Pixels {
+            ObsSpec::Pixels {
                 channels,
                 height,
                 width,

@@ -16,7 +16,7 @@ use serde_json::json;
 use tch::{Device, Kind, Tensor};
 
 use super::config::PixelRange;
-use super::{Agent, AgentConfig, AgentError, ObsShape};
+use super::{Agent, AgentConfig, AgentError, ObsSpec};
 
 /// The metadata key holding the JSON description.
 pub const METADATA_KEY: &str = "ddpg_pixels";
@@ -79,7 +79,7 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
     let cfg = &agent.cfg;
     let enc = &agent.encoder;
     let observation = match agent.obs {
-        ObsShape::Pixels {
+        ObsSpec::Pixels {
             channels,
             height,
             width,
@@ -89,10 +89,10 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
             "shape": [channels, height, width],
             "layout": "C x H x W; frames stacked along C, oldest first, RGB within each frame",
         }),
-        ObsShape::State { dim } => json!({"kind": "state", "dtype": "float32", "shape": [dim]}),
+        ObsSpec::State { dim } => json!({"kind": "state", "dtype": "float32", "shape": [dim]}),
     };
     let encoder = match agent.obs {
-        ObsShape::Pixels { channels, .. } => {
+        ObsSpec::Pixels { channels, .. } => {
             let mut c = channels;
             let convs: Vec<_> = cfg
                 .conv_strides
@@ -116,7 +116,7 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
                 "trunk": (cfg.trunk_dim > 0).then(|| trunk_json(enc.conv_dim(), cfg.trunk_dim, "encoder.")),
             })
         }
-        ObsShape::State { .. } => {
+        ObsSpec::State { .. } => {
             json!({"batch_norm_input": cfg.batch_norm.then(|| bn_json("encoder.bn_in"))})
         }
     };
@@ -155,7 +155,7 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
         "output": {"weight": "actor.out.weight", "bias": "actor.out.bias", "in": d, "out": agent.action_dim, "activation": "tanh"},
     });
     let preprocessing = match (agent.obs, cfg.pixel_range) {
-        (ObsShape::State { .. }, _) => json!({"formula": "none: the state vector as float32"}),
+        (ObsSpec::State { .. }, _) => json!({"formula": "none: the state vector as float32"}),
         (_, PixelRange::Centered) => json!({"pixel_range": "centered", "formula": "x / 255 - 0.5"}),
         (_, PixelRange::ZeroOne) => json!({"pixel_range": "zero_one", "formula": "x / 255"}),
     };
@@ -284,12 +284,12 @@ pub fn agent_from_file(
     let shape: Vec<usize> = serde_json::from_value(meta["observation"]["shape"].clone())
         .map_err(|e| err(path, format!("observation shape: {e}")))?;
     let obs = match (meta["observation"]["kind"].as_str(), shape.as_slice()) {
-        (Some("pixels"), &[channels, height, width]) => ObsShape::Pixels {
+        (Some("pixels"), &[channels, height, width]) => ObsSpec::Pixels {
             channels,
             height,
             width,
         },
-        (Some("state"), &[dim]) => ObsShape::State { dim },
+        (Some("state"), &[dim]) => ObsSpec::State { dim },
         _ => {
             return Err(err(
                 path,

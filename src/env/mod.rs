@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use mujoco_rs::prelude::*;
 
+pub use crate::obs::{Obs, ObsRef, ObsSpec};
 use crate::render::{GlBackend, GlChoice, Physics, RenderError, RenderQuality, Renderer};
 pub use task::{ModelSource, TASKS, Task, make_task, suite_dir, task_names};
 
@@ -154,44 +155,6 @@ impl Default for EnvConfig {
     }
 }
 
-/// Shape of observations (also the agent's input shape, `agent::ObsShape`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum ObservationSpec {
-    /// `channels x height x width` u8, channel-first, oldest frame first.
-    Pixels {
-        /// 3 * frames.
-        channels: usize,
-        /// Rows.
-        height: usize,
-        /// Columns.
-        width: usize,
-    },
-    /// A vector of `dim` f32.
-    State {
-        /// Length.
-        dim: usize,
-    },
-}
-
-impl ObservationSpec {
-    /// Numbers per observation (`channels * height * width`, or `dim`).
-    pub fn numel(&self) -> usize {
-        match *self {
-            ObservationSpec::Pixels {
-                channels,
-                height,
-                width,
-            } => channels * height * width,
-            ObservationSpec::State { dim } => dim,
-        }
-    }
-
-    /// True for pixels.
-    pub fn is_pixels(&self) -> bool {
-        matches!(self, ObservationSpec::Pixels { .. })
-    }
-}
-
 /// Shape and bounds of actions.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ActionSpec {
@@ -203,37 +166,11 @@ pub struct ActionSpec {
     pub high: Vec<f32>,
 }
 
-/// An observation.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Observation {
-    /// Stacked frames, `channels x H x W`.
-    Pixels(Vec<u8>),
-    /// State vector.
-    State(Vec<f32>),
-}
-
-impl Observation {
-    /// The pixel bytes, if pixels.
-    pub fn pixels(&self) -> Option<&[u8]> {
-        match self {
-            Observation::Pixels(p) => Some(p),
-            Observation::State(_) => None,
-        }
-    }
-    /// The state vector, if state.
-    pub fn state(&self) -> Option<&[f32]> {
-        match self {
-            Observation::State(s) => Some(s),
-            Observation::Pixels(_) => None,
-        }
-    }
-}
-
 /// One transition's outcome, as dm_control's TimeStep.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TimeStep {
     /// The observation after the step (or the first one after reset).
-    pub observation: Observation,
+    pub observation: Obs,
     /// Sum of the physics steps' rewards (0 at reset).
     pub reward: f64,
     /// 1 except at a true terminal state (cartpole has none; the time limit keeps 1).
@@ -315,14 +252,14 @@ impl Env {
     }
 
     /// Observation shape.
-    pub fn observation_spec(&self) -> ObservationSpec {
+    pub fn observation_spec(&self) -> ObsSpec {
         match self.cfg.obs {
-            ObsMode::Pixels => ObservationSpec::Pixels {
+            ObsMode::Pixels => ObsSpec::Pixels {
                 channels: 3 * self.cfg.frame_stack,
                 height: self.cfg.image_size,
                 width: self.cfg.image_size,
             },
-            ObsMode::State => ObservationSpec::State {
+            ObsMode::State => ObsSpec::State {
                 dim: self.task.state_dim(),
             },
         }
@@ -474,10 +411,10 @@ impl Env {
 
     fn time_step(&mut self, reward: f64, first: bool, last: bool) -> TimeStep {
         let observation = match self.cfg.obs {
-            ObsMode::Pixels => Observation::Pixels(self.stack.clone()),
+            ObsMode::Pixels => Obs::Pixels(self.stack.clone()),
             ObsMode::State => {
                 self.task.state_observation(&self.physics, &mut self.state);
-                Observation::State(self.state.clone())
+                Obs::State(self.state.clone())
             }
         };
         TimeStep {

@@ -19,7 +19,7 @@
 //! renamed over the target (and the directory fsynced), so a crash mid-write leaves any
 //! previous file intact.
 
-use super::{FIRST, LAST, ObsKind, ReplayBuffer, ReplayConfig, ReplayError, ReplayRng};
+use super::{FIRST, LAST, Obs, ObsSpec, ReplayBuffer, ReplayConfig, ReplayError, ReplayRng};
 use std::fs::{self, File};
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
@@ -62,7 +62,7 @@ fn read_f32s(r: &mut impl Read, xs: &mut [f32], scratch: &mut Vec<u8>) -> std::i
 /// Bytes of the arrays for `used` slots.
 fn arrays_len(cfg: &ReplayConfig, used: u64) -> u64 {
     let per =
-        1 + 4 + 4 + 4 * cfg.action_dim as u64 + (cfg.obs.frame_len() * cfg.obs.elem_bytes()) as u64;
+        1 + 4 + 4 + 4 * cfg.action_dim as u64 + (cfg.obs.numel() * cfg.obs.elem_bytes()) as u64;
     used * per
 }
 
@@ -109,12 +109,12 @@ impl ReplayBuffer {
         w.write_all(MAGIC)?;
         w.write_all(&VERSION.to_le_bytes())?;
         let (kind, a, b, c) = match cfg.obs {
-            ObsKind::Pixels {
+            ObsSpec::Pixels {
                 channels,
                 height,
                 width,
             } => (0u8, channels, height, width),
-            ObsKind::State { dim } => (1u8, dim, 0, 0),
+            ObsSpec::State { dim } => (1u8, dim, 0, 0),
         };
         w.write_all(&(cfg.capacity as u64).to_le_bytes())?;
         w.write_all(&[kind])?;
@@ -137,11 +137,9 @@ impl ReplayBuffer {
         write_f32s(&mut w, &self.reward[..used], &mut scratch)?;
         write_f32s(&mut w, &self.discount[..used], &mut scratch)?;
         write_f32s(&mut w, &self.action[..used * ad], &mut scratch)?;
-        match cfg.obs {
-            ObsKind::Pixels { .. } => w.write_all(&self.frames_u8[..used * fl])?,
-            ObsKind::State { .. } => {
-                write_f32s(&mut w, &self.frames_f32[..used * fl], &mut scratch)?
-            }
+        match &self.frames {
+            Obs::Pixels(f) => w.write_all(&f[..used * fl])?,
+            Obs::State(f) => write_f32s(&mut w, &f[..used * fl], &mut scratch)?,
         }
         w.write_all(FOOTER)?;
         let file = w.into_inner().map_err(|e| e.into_error())?;
@@ -209,12 +207,12 @@ impl ReplayBuffer {
                 .ok_or_else(|| corrupt(format!("{what} = {v} is out of range")))
         };
         let obs = match kind {
-            0 => ObsKind::Pixels {
+            0 => ObsSpec::Pixels {
                 channels: small(dims[0], "channels")?,
                 height: small(dims[1], "height")?,
                 width: small(dims[2], "width")?,
             },
-            1 => ObsKind::State {
+            1 => ObsSpec::State {
                 dim: small(dims[0], "dim")?,
             },
             k => return Err(corrupt(format!("unknown observation kind {k}"))),
@@ -266,11 +264,9 @@ impl ReplayBuffer {
             read_f32s(r, &mut buf.reward[..used], &mut scratch)?;
             read_f32s(r, &mut buf.discount[..used], &mut scratch)?;
             read_f32s(r, &mut buf.action[..used * ad], &mut scratch)?;
-            match buf.cfg.obs {
-                ObsKind::Pixels { .. } => r.read_exact(&mut buf.frames_u8[..used * fl])?,
-                ObsKind::State { .. } => {
-                    read_f32s(r, &mut buf.frames_f32[..used * fl], &mut scratch)?
-                }
+            match &mut buf.frames {
+                Obs::Pixels(f) => r.read_exact(&mut f[..used * fl])?,
+                Obs::State(f) => read_f32s(r, &mut f[..used * fl], &mut scratch)?,
             }
             Ok(())
         };

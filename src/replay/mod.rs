@@ -51,66 +51,22 @@ mod rng;
 pub use error::ReplayError;
 pub use rng::ReplayRng;
 
+pub use crate::obs::{Obs, ObsRef, ObsSpec};
+
 /// Flag bit: the slot holds the first frame of an episode (no step leads to it).
 const FIRST: u8 = 1;
 /// Flag bit: the step into this slot was the episode's last (`last = true` in `push`).
 const LAST: u8 = 2;
-
-/// What one frame (one slot) holds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum ObsKind {
-    /// One rendered image per frame, u8, channel-first (`channels x height x width`; 3 for RGB).
-    Pixels {
-        /// Channels per frame (3 for RGB).
-        channels: usize,
-        /// Image height in pixels.
-        height: usize,
-        /// Image width in pixels.
-        width: usize,
-    },
-    /// One f32 state vector per frame.
-    State {
-        /// Length of the state vector.
-        dim: usize,
-    },
-}
-
-impl ObsKind {
-    /// Elements in one frame (`channels * height * width`, or `dim`).
-    pub fn frame_len(&self) -> usize {
-        match *self {
-            ObsKind::Pixels {
-                channels,
-                height,
-                width,
-            } => channels * height * width,
-            ObsKind::State { dim } => dim,
-        }
-    }
-
-    /// Bytes per element: 1 for pixels (u8), 4 for state (f32).
-    pub fn elem_bytes(&self) -> usize {
-        match self {
-            ObsKind::Pixels { .. } => 1,
-            ObsKind::State { .. } => 4,
-        }
-    }
-
-    fn name(&self) -> &'static str {
-        match self {
-            ObsKind::Pixels { .. } => "pixels",
-            ObsKind::State { .. } => "state",
-        }
-    }
-}
 
 /// Configuration of a [`ReplayBuffer`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ReplayConfig {
     /// Ring capacity in transitions (the ring has `capacity + 1` frame slots).
     pub capacity: usize,
-    /// What a frame holds.
-    pub obs: ObsKind,
+    /// What one frame (one slot) holds: the [`ObsSpec`] of a single frame, e.g. 3 channels
+    /// for one RGB image of a stack (or the whole stack when every step renders all of it),
+    /// or the state vector.
+    pub obs: ObsSpec,
     /// Frames per stacked observation: 3 for pixels, 1 for state.
     pub frame_stack: usize,
     /// Length of an action vector.
@@ -126,7 +82,7 @@ impl ReplayConfig {
     pub fn pixels(capacity: usize, height: usize, width: usize, action_dim: usize) -> Self {
         ReplayConfig {
             capacity,
-            obs: ObsKind::Pixels {
+            obs: ObsSpec::Pixels {
                 channels: 3,
                 height,
                 width,
@@ -142,7 +98,7 @@ impl ReplayConfig {
     pub fn state(capacity: usize, dim: usize, action_dim: usize) -> Self {
         ReplayConfig {
             capacity,
-            obs: ObsKind::State { dim },
+            obs: ObsSpec::State { dim },
             frame_stack: 1,
             action_dim,
             n_step: 1,
@@ -152,7 +108,7 @@ impl ReplayConfig {
 
     /// Elements of one stacked observation in a [`Batch`] row (`frame_stack * frame_len`).
     pub fn obs_len(&self) -> usize {
-        self.frame_stack * self.obs.frame_len()
+        self.frame_stack * self.obs.numel()
     }
 
     /// Checks that the configuration is usable.
@@ -161,7 +117,7 @@ impl ReplayConfig {
         if self.capacity == 0 {
             return bad("capacity must be at least 1".into());
         }
-        if self.obs.frame_len() == 0 {
+        if self.obs.numel() == 0 {
             return bad(format!("{:?} has an empty frame", self.obs));
         }
         if self.frame_stack == 0 {
@@ -188,48 +144,20 @@ impl ReplayConfig {
     }
 }
 
-/// One frame handed to the buffer: a borrowed slice, copied in.
-#[derive(Debug, Clone, Copy)]
-pub enum Frame<'a> {
-    /// One image, `channels * height * width` u8, channel-first (not a stack).
-    Pixels(&'a [u8]),
-    /// One state vector of `dim` f32.
-    State(&'a [f32]),
-}
-
-impl Frame<'_> {
-    fn kind_name(&self) -> &'static str {
-        match self {
-            Frame::Pixels(_) => "pixels",
-            Frame::State(_) => "state",
-        }
-    }
-
-    fn len(&self) -> usize {
-        match self {
-            Frame::Pixels(f) => f.len(),
-            Frame::State(f) => f.len(),
-        }
-    }
-}
-
 /// A sampled batch in contiguous, row-major buffers, ready for `tch::Tensor::from_slice`.
 ///
-/// For pixels, `obs_u8` and `next_obs_u8` hold `size * frame_stack * channels * height *
-/// width` bytes (row `b` is a `frame_stack*channels x height x width` stack, oldest frame
-/// first) and the f32 observation vectors are empty; for state it is the other way round.
+/// `obs` and `next_obs` hold `size` stacked observations each, concatenated: for pixels
+/// `size * frame_stack * channels * height * width` bytes (row `b` is a
+/// `frame_stack*channels x height x width` stack, oldest frame first), for state
+/// `size * frame_stack * dim` floats.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Batch {
     /// Rows in the batch.
     pub size: usize,
-    /// Stacked pixel observations (pixels only).
-    pub obs_u8: Vec<u8>,
-    /// Stacked pixel observations after k steps (pixels only).
-    pub next_obs_u8: Vec<u8>,
-    /// State observations, `size * frame_stack * dim` (state only).
-    pub obs_f32: Vec<f32>,
-    /// State observations after k steps (state only).
-    pub next_obs_f32: Vec<f32>,
+    /// Stacked observations.
+    pub obs: Obs,
+    /// Stacked observations after k steps.
+    pub next_obs: Obs,
     /// Actions, `size * action_dim`.
     pub action: Vec<f32>,
     /// n-step discounted sum of the raw (unscaled) rewards, `size`.
@@ -243,17 +171,11 @@ pub struct Batch {
 impl Batch {
     /// Buffers for `size` rows of transitions from a buffer configured by `cfg`.
     pub fn new(cfg: &ReplayConfig, size: usize) -> Batch {
-        let obs = size * cfg.obs_len();
-        let (n_u8, n_f32) = match cfg.obs {
-            ObsKind::Pixels { .. } => (obs, 0),
-            ObsKind::State { .. } => (0, obs),
-        };
+        let obs = Obs::zeros(cfg.obs, size * cfg.frame_stack);
         Batch {
             size,
-            obs_u8: vec![0; n_u8],
-            next_obs_u8: vec![0; n_u8],
-            obs_f32: vec![0.0; n_f32],
-            next_obs_f32: vec![0.0; n_f32],
+            next_obs: obs.clone(),
+            obs,
             action: vec![0.0; size * cfg.action_dim],
             reward: vec![0.0; size],
             discount: vec![0.0; size],
@@ -263,14 +185,9 @@ impl Batch {
 
     fn check(&self, cfg: &ReplayConfig) -> Result<(), ReplayError> {
         let obs = self.size * cfg.obs_len();
-        let (n_u8, n_f32) = match cfg.obs {
-            ObsKind::Pixels { .. } => (obs, 0),
-            ObsKind::State { .. } => (0, obs),
-        };
-        let ok = self.obs_u8.len() == n_u8
-            && self.next_obs_u8.len() == n_u8
-            && self.obs_f32.len() == n_f32
-            && self.next_obs_f32.len() == n_f32
+        let obs_ok = |o: &Obs| o.view().is_kind_of(cfg.obs) && o.len() == obs;
+        let ok = obs_ok(&self.obs)
+            && obs_ok(&self.next_obs)
             && self.action.len() == self.size * cfg.action_dim
             && self.reward.len() == self.size
             && self.discount.len() == self.size
@@ -285,7 +202,7 @@ impl Batch {
 
 /// Bytes per ring slot: one frame, one action, reward, discount and the flags byte.
 fn per_slot_bytes(cfg: &ReplayConfig) -> u64 {
-    (cfg.obs.frame_len() * cfg.obs.elem_bytes() + cfg.action_dim * 4 + 4 + 4 + 1) as u64
+    (cfg.obs.numel() * cfg.obs.elem_bytes() + cfg.action_dim * 4 + 4 + 4 + 1) as u64
 }
 
 /// `MemAvailable` from `/proc/meminfo` in bytes; `None` where it cannot be read.
@@ -313,10 +230,8 @@ pub struct ReplayBuffer {
     slots: usize,
     /// Elements per frame.
     frame_len: usize,
-    /// `slots * frame_len` bytes (pixels; empty for state).
-    frames_u8: Vec<u8>,
-    /// `slots * frame_len` floats (state; empty for pixels).
-    frames_f32: Vec<f32>,
+    /// `slots * frame_len` numbers: one frame per slot.
+    frames: Obs,
     /// `slots * action_dim`: the action of the step into each slot.
     action: Vec<f32>,
     /// Reward of the step into each slot.
@@ -354,14 +269,9 @@ impl ReplayBuffer {
             Self::check_memory(&cfg, available)?;
         }
         let slots = cfg.capacity + 1;
-        let frame_len = cfg.obs.frame_len();
-        let (n_u8, n_f32) = match cfg.obs {
-            ObsKind::Pixels { .. } => (slots * frame_len, 0),
-            ObsKind::State { .. } => (0, slots * frame_len),
-        };
+        let frame_len = cfg.obs.numel();
         Ok(ReplayBuffer {
-            frames_u8: vec![0; n_u8],
-            frames_f32: vec![0.0; n_f32],
+            frames: Obs::zeros(cfg.obs, slots),
             action: vec![0.0; slots * cfg.action_dim],
             reward: vec![0.0; slots],
             discount: vec![0.0; slots],
@@ -423,16 +333,12 @@ impl ReplayBuffer {
         self.flags[self.pos(g)] & bit != 0
     }
 
-    fn check_frame(&self, frame: &Frame) -> Result<(), ReplayError> {
-        let kind_ok = matches!(
-            (frame, self.cfg.obs),
-            (Frame::Pixels(_), ObsKind::Pixels { .. }) | (Frame::State(_), ObsKind::State { .. })
-        );
-        if kind_ok && frame.len() == self.frame_len {
+    fn check_frame(&self, frame: ObsRef) -> Result<(), ReplayError> {
+        if frame.is_kind_of(self.cfg.obs) && frame.len() == self.frame_len {
             Ok(())
         } else {
             Err(ReplayError::FrameMismatch {
-                expected_kind: self.cfg.obs.name(),
+                expected_kind: self.cfg.obs.kind_name(),
                 expected_len: self.frame_len,
                 got_kind: frame.kind_name(),
                 got_len: frame.len(),
@@ -453,19 +359,21 @@ impl ReplayBuffer {
         p
     }
 
-    fn write_frame(&mut self, p: usize, frame: Frame) {
+    /// Copies `frame` (checked to be of the buffer's kind and length) into slot `p`.
+    fn write_frame(&mut self, p: usize, frame: ObsRef) {
         let range = p * self.frame_len..(p + 1) * self.frame_len;
-        match frame {
-            Frame::Pixels(f) => self.frames_u8[range].copy_from_slice(f),
-            Frame::State(f) => self.frames_f32[range].copy_from_slice(f),
+        match (&mut self.frames, frame) {
+            (Obs::Pixels(d), ObsRef::Pixels(f)) => d[range].copy_from_slice(f),
+            (Obs::State(d), ObsRef::State(f)) => d[range].copy_from_slice(f),
+            _ => unreachable!("frame kind checked by check_frame"),
         }
     }
 
     /// Records the first observation of an episode (after reset). If the previous episode
     /// was never closed by a `push` with `last = true`, it is closed here as a truncation
     /// (its last step keeps the discount it was pushed with).
-    pub fn start_episode(&mut self, first: Frame) -> Result<(), ReplayError> {
-        self.check_frame(&first)?;
+    pub fn start_episode(&mut self, first: ObsRef) -> Result<(), ReplayError> {
+        self.check_frame(first)?;
         if self.open && self.head > self.tail {
             let p = self.pos(self.head - 1);
             self.flags[p] |= LAST;
@@ -491,7 +399,7 @@ impl ReplayBuffer {
         action: &[f32],
         reward: f32,
         discount: f32,
-        next: Frame,
+        next: ObsRef,
         last: bool,
     ) -> Result<(), ReplayError> {
         if !self.open {
@@ -508,7 +416,7 @@ impl ReplayBuffer {
                 return Err(ReplayError::NonFinite { what, value });
             }
         }
-        self.check_frame(&next)?;
+        self.check_frame(next)?;
         let p = self.advance();
         self.write_frame(p, next);
         let ad = self.cfg.action_dim;
@@ -611,15 +519,16 @@ impl ReplayBuffer {
         let ol = self.cfg.obs_len();
         let obs = row * ol..(row + 1) * ol;
         let next = s + k as u64;
-        match self.cfg.obs {
-            ObsKind::Pixels { .. } => {
-                self.copy_stack(&self.frames_u8, s, &mut out.obs_u8[obs.clone()]);
-                self.copy_stack(&self.frames_u8, next, &mut out.next_obs_u8[obs]);
+        match (&self.frames, &mut out.obs, &mut out.next_obs) {
+            (Obs::Pixels(f), Obs::Pixels(o), Obs::Pixels(no)) => {
+                self.copy_stack(f, s, &mut o[obs.clone()]);
+                self.copy_stack(f, next, &mut no[obs]);
             }
-            ObsKind::State { .. } => {
-                self.copy_stack(&self.frames_f32, s, &mut out.obs_f32[obs.clone()]);
-                self.copy_stack(&self.frames_f32, next, &mut out.next_obs_f32[obs]);
+            (Obs::State(f), Obs::State(o), Obs::State(no)) => {
+                self.copy_stack(f, s, &mut o[obs.clone()]);
+                self.copy_stack(f, next, &mut no[obs]);
             }
+            _ => unreachable!("batch kind checked by Batch::check"),
         }
         let ad = self.cfg.action_dim;
         let p = self.pos(s + 1);

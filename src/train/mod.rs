@@ -17,9 +17,10 @@ use rand::SeedableRng;
 
 use crate::agent::policy_file::EnvInfo;
 use crate::agent::{Agent, UpdateStats, parse_device};
-use crate::env::{Env, EnvConfig, ObsMode, Observation, ObservationSpec};
+use crate::env::{Env, EnvConfig, ObsMode};
+use crate::obs::{Obs, ObsRef, ObsSpec};
 use crate::render::Renderer;
-use crate::replay::{Batch, Frame, ObsKind, ReplayBuffer, ReplayConfig, ReplayRng};
+use crate::replay::{Batch, ReplayBuffer, ReplayConfig, ReplayRng};
 use crate::report::plot::{Curve, learning_curves};
 use crate::report::video::Video;
 use crate::report::{EvalRow, MetricsWriter, TrainRow, metrics};
@@ -171,29 +172,29 @@ pub fn held_out_seeds(s: u64, n: usize, train_seed: u64, train_episodes: u64) ->
 /// The replay configuration for an env and agent config.
 pub fn replay_config(
     env: &EnvConfig,
-    spec: ObservationSpec,
+    spec: ObsSpec,
     action_dim: usize,
     agent: &crate::agent::AgentConfig,
 ) -> ReplayConfig {
     let (obs, frame_stack) = match spec {
         // With a render at every repeat the whole stack is new each step: store it as one frame.
-        ObservationSpec::Pixels { height, width, .. } if env.render_every_repeat => (
-            ObsKind::Pixels {
+        ObsSpec::Pixels { height, width, .. } if env.render_every_repeat => (
+            ObsSpec::Pixels {
                 channels: 3 * env.frame_stack,
                 height,
                 width,
             },
             1,
         ),
-        ObservationSpec::Pixels { height, width, .. } => (
-            ObsKind::Pixels {
+        ObsSpec::Pixels { height, width, .. } => (
+            ObsSpec::Pixels {
                 channels: 3,
                 height,
                 width,
             },
             env.frame_stack,
         ),
-        ObservationSpec::State { dim } => (ObsKind::State { dim }, 1),
+        ObsSpec::State { dim } => (ObsSpec::State { dim }, 1),
     };
     ReplayConfig {
         capacity: agent.replay_capacity,
@@ -206,21 +207,23 @@ pub fn replay_config(
 }
 
 /// The observation of `env`'s current state (after a restore: the frame stack it holds).
-fn current_observation(env: &Env, mode: ObsMode) -> Observation {
+fn current_observation(env: &Env, mode: ObsMode) -> Obs {
     match mode {
-        ObsMode::Pixels => Observation::Pixels(env.snapshot().stack),
+        ObsMode::Pixels => Obs::Pixels(env.snapshot().stack),
         ObsMode::State => {
             let mut v = Vec::new();
             env.task().state_observation(env.physics(), &mut v);
-            Observation::State(v)
+            Obs::State(v)
         }
     }
 }
 
-fn frame_of<'a>(env: &'a Env, obs: &'a Observation) -> Frame<'a> {
+/// The newest frame of `obs` (what the replay stores per step): the env's latest rendered
+/// frame for pixels, the whole vector for state.
+fn frame_of<'a>(env: &'a Env, obs: &'a Obs) -> ObsRef<'a> {
     match obs {
-        Observation::Pixels(_) => Frame::Pixels(env.latest_frame()),
-        Observation::State(s) => Frame::State(s),
+        Obs::Pixels(_) => ObsRef::Pixels(env.latest_frame()),
+        Obs::State(s) => ObsRef::State(s),
     }
 }
 
@@ -235,7 +238,7 @@ pub struct Trainer {
     batch: Batch,
     rng: ReplayRng,
     st: LoopState,
-    obs: Observation,
+    obs: Obs,
     metrics: MetricsWriter,
     quiet: bool,
     stop: Arc<AtomicBool>,
@@ -382,7 +385,7 @@ impl Trainer {
         let metrics = MetricsWriter::open(&dir.path)
             .map_err(|e| TrainError::io(&dir.path.join("metrics.csv"), e))?;
         let stop = Arc::new(AtomicBool::new(false));
-        let obs = Observation::State(Vec::new());
+        let obs = Obs::State(Vec::new());
         Ok(Trainer {
             cfg,
             dir,
@@ -422,7 +425,7 @@ impl Trainer {
         &self.cfg
     }
 
-    fn current_obs(&mut self) -> Result<Observation, TrainError> {
+    fn current_obs(&mut self) -> Result<Obs, TrainError> {
         Ok(current_observation(&self.env, self.cfg.env.obs))
     }
 
@@ -448,7 +451,7 @@ impl Trainer {
 
     /// The replay and loop side of an episode start whose first frame is `frame` (the env
     /// was reset elsewhere: by the actor thread).
-    fn begin_episode(&mut self, frame: Frame) -> Result<(), TrainError> {
+    fn begin_episode(&mut self, frame: ObsRef) -> Result<(), TrainError> {
         let t = Instant::now();
         self.replay.start_episode(frame)?;
         self.st.timers.replay += t.elapsed().as_secs_f64();
@@ -488,8 +491,7 @@ impl Trainer {
             let action = if step < warmup {
                 self.agent.random_action()
             } else {
-                self.agent
-                    .act(self.obs.pixels(), self.obs.state(), true, step)?
+                self.agent.act(self.obs.view(), true, step)?
             };
             self.st.timers.act += t.elapsed().as_secs_f64();
             self.learn(step)?;
@@ -865,7 +867,7 @@ pub fn run_episodes(
         let mut ret = 0.0;
         record(env, viewer.as_mut(), video.as_mut())?;
         while !ts.last {
-            let a = agent.act(ts.observation.pixels(), ts.observation.state(), false, step)?;
+            let a = agent.act(ts.observation.view(), false, step)?;
             ts = env.step(&a)?;
             ret += ts.reward;
             record(env, viewer.as_mut(), video.as_mut())?;

@@ -20,10 +20,10 @@ use std::time::Instant;
 use indicatif::ProgressBar;
 use tch::Device;
 
-use super::{Outcome, TrainError, Trainer, current_observation, episode_seed};
+use super::{Outcome, TrainError, Trainer, current_observation, episode_seed, frame_of};
 use crate::agent::{Agent, AgentConfig, PolicyWeights};
-use crate::env::{Env, EnvConfig, EnvSnapshot, Observation};
-use crate::replay::Frame;
+use crate::env::{Env, EnvConfig, EnvSnapshot};
+use crate::obs::Obs;
 
 /// How many transitions the actor may have sent that the learner has not taken yet.
 pub const LEAD: usize = 2;
@@ -34,28 +34,6 @@ enum Cmd {
     Weights(PolicyWeights),
 }
 
-/// The newest frame of an observation (what the replay stores per step), owned.
-enum FrameBuf {
-    Pixels(Vec<u8>),
-    State(Vec<f32>),
-}
-
-impl FrameBuf {
-    fn of(env: &Env, obs: &Observation) -> FrameBuf {
-        match obs {
-            Observation::Pixels(_) => FrameBuf::Pixels(env.latest_frame().to_vec()),
-            Observation::State(s) => FrameBuf::State(s.clone()),
-        }
-    }
-
-    fn frame(&self) -> Frame<'_> {
-        match self {
-            FrameBuf::Pixels(p) => Frame::Pixels(p),
-            FrameBuf::State(s) => Frame::State(s),
-        }
-    }
-}
-
 /// One agent step of the actor.
 struct Step {
     action: Vec<f32>,
@@ -64,10 +42,10 @@ struct Step {
     last: bool,
     /// Physics steps it took.
     physics: u64,
-    /// The frame it produced.
-    frame: FrameBuf,
+    /// The frame it produced (the newest frame of its observation, as the replay stores it).
+    frame: Obs,
     /// If `last`: the first frame of the next episode (the actor has reset its env).
-    next_start: Option<FrameBuf>,
+    next_start: Option<Obs>,
     /// The env after this step (and the reset, if any), where a checkpoint is due.
     snapshot: Option<EnvSnapshot>,
     act_s: f64,
@@ -150,7 +128,7 @@ fn actor_loop(
         let action = if step < s.warmup {
             agent.random_action()
         } else {
-            agent.act(obs.pixels(), obs.state(), true, step)?
+            agent.act(obs.view(), true, step)?
         };
         let act_s = t.elapsed().as_secs_f64();
         let t = Instant::now();
@@ -158,13 +136,13 @@ fn actor_loop(
         let ts = env.step(&action)?;
         let physics = env.physics_steps() as u64 - before;
         obs = ts.observation;
-        let frame = FrameBuf::of(&env, &obs);
+        let frame = frame_of(&env, &obs).to_obs();
         let next_start = if ts.last {
             episode += 1;
             let ts0 = env.reset(Some(episode_seed(s.seed, episode)))?;
             agent.reset_noise();
             obs = ts0.observation;
-            Some(FrameBuf::of(&env, &obs))
+            Some(frame_of(&env, &obs).to_obs())
         } else {
             None
         };
@@ -272,7 +250,7 @@ impl Trainer {
                 &s.action,
                 s.reward as f32,
                 s.discount as f32,
-                s.frame.frame(),
+                s.frame.view(),
                 s.last,
             )?;
             self.st.timers.replay += t.elapsed().as_secs_f64();
@@ -282,7 +260,7 @@ impl Trainer {
                     .next_start
                     .as_ref()
                     .ok_or_else(|| TrainError::Actor("an episode ended without a reset".into()))?;
-                self.begin_episode(first.frame())?;
+                self.begin_episode(first.view())?;
             }
             if let Some(snap) = &s.snapshot {
                 // The learner's env mirrors the actor's where a checkpoint records it.
