@@ -1,18 +1,17 @@
 //! The subcommands behind the binary, as library functions (so tests can call them too).
 
-use std::collections::BTreeMap;
+use std::fmt::Display;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
-use crate::agent::{Agent, Precision, parse_device};
-use crate::env::{Env, EnvConfig, ObsMode};
-use crate::render::GlChoice;
-use crate::report::plot::{Curve, learning_curves};
+use crate::agent::{Agent, AgentError, Precision, parse_device};
+use crate::env::{Env, EnvConfig, EnvError, ObsMode};
+use crate::render::{GlChoice, RenderError};
+use crate::report::compare::{self, CompareError, Comparison};
 use crate::report::video::Video;
-use crate::report::{read_eval_rows, stats};
 use crate::train::rundir::read_config_file;
 use crate::train::{
-    Outcome, RunOptions, Summary, TrainConfig, TrainError, Trainer, run_episodes, stats_row,
+    Outcome, RunOptions, TrainConfig, TrainError, Trainer, run_episodes, stats_row,
 };
 
 /// A command's failure: bad input (exit code 2) or a runtime failure (exit code 1).
@@ -32,6 +31,48 @@ impl CliError {
         match self {
             CliError::Input(_) => 2,
             CliError::Runtime(_) => 1,
+        }
+    }
+}
+
+/// Bad input, with the error's text.
+fn input(e: impl Display) -> CliError {
+    CliError::Input(e.to_string())
+}
+
+/// A failure of the environment while running (an unknown task is checked as input first).
+impl From<EnvError> for CliError {
+    fn from(e: EnvError) -> Self {
+        CliError::Runtime(e.to_string())
+    }
+}
+
+/// A failure of rendering while running (a GL choice is checked as input first).
+impl From<RenderError> for CliError {
+    fn from(e: RenderError) -> Self {
+        CliError::Runtime(e.to_string())
+    }
+}
+
+/// A failure of the agent while acting (devices and checkpoints are checked as input first).
+impl From<AgentError> for CliError {
+    fn from(e: AgentError) -> Self {
+        CliError::Runtime(e.to_string())
+    }
+}
+
+/// A failure to write outputs.
+impl From<std::io::Error> for CliError {
+    fn from(e: std::io::Error) -> Self {
+        CliError::Runtime(e.to_string())
+    }
+}
+
+impl From<CompareError> for CliError {
+    fn from(e: CompareError) -> Self {
+        match e {
+            CompareError::Input(m) => CliError::Input(m),
+            CompareError::Output(m) => CliError::Runtime(m),
         }
     }
 }
@@ -123,7 +164,7 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
                 .into(),
         )
     })?;
-    crate::env::make_task(task).map_err(|e| CliError::Input(e.to_string()))?;
+    crate::env::make_task(task).map_err(input)?;
     let mut cfg = TrainConfig::preset(&a.preset, task, a.obs).map_err(CliError::Input)?;
     if a.smoke {
         cfg.apply_smoke();
@@ -150,7 +191,7 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
         cfg.agent.precision = p;
     }
     cfg.env.gl = GlChoice::resolve(a.gl.or(Some(cfg.env.gl)).filter(|g| *g != GlChoice::Auto))
-        .map_err(|e| CliError::Input(e.to_string()))?;
+        .map_err(input)?;
     if cfg.env.task != task {
         return Err(CliError::Input(format!(
             "the config names task '{}' but the command says '{task}'",
@@ -283,7 +324,7 @@ pub fn locate_checkpoint(arg: &Path, which: &str) -> Result<(PathBuf, PathBuf), 
 }
 
 fn load_agent(run: &Path, ck: &Path, cfg: &TrainConfig, env: &Env) -> Result<Agent, CliError> {
-    let device = parse_device(&cfg.device).map_err(|e| CliError::Input(e.to_string()))?;
+    let device = parse_device(&cfg.device).map_err(input)?;
     let shape = env.observation_spec();
     let mut agent = Agent::new(&cfg.agent, shape, env.action_spec().dim, device, cfg.seed)
         .map_err(|e| CliError::Input(format!("{}: {e}", run.display())))?;
@@ -298,18 +339,27 @@ fn load_agent(run: &Path, ck: &Path, cfg: &TrainConfig, env: &Env) -> Result<Age
     Ok(agent)
 }
 
-/// Options of `ddpg-pixels eval`.
-#[derive(Debug, Clone)]
-pub struct EvalOptions {
+/// `ddpg-pixels eval` arguments (parsed by clap in `main.rs`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalArgs {
+    /// A run directory, or a checkpoint file inside one (agent.ckpt, or policy.safetensors).
+    pub run: PathBuf,
     /// Episodes to run.
+    #[arg(long, default_value_t = 10)]
     pub episodes: usize,
-    /// Write a video of the first episode.
+    /// Also write a video of the first episode to RUN/videos/.
+    #[arg(long)]
     pub video: bool,
-    /// `best` or `latest` (for a run directory).
+    /// Which checkpoint of a run directory: best or latest.
+    #[arg(long, default_value = "best")]
     pub checkpoint: String,
-    /// Held-out episodes seeded from this, instead of the training-time evaluation seeds.
+    /// Run held-out episodes seeded from S (the same S, the same episodes), apart from the
+    /// training episodes and the training-time evaluation seeds; without it, the
+    /// training-time evaluation's seeds.
+    #[arg(long, value_name = "S")]
     pub seed: Option<u64>,
-    /// One JSON line instead of the text.
+    /// Print one JSON line: mean, std, min, max, per-episode returns, checkpoint step, seeds.
+    #[arg(long)]
     pub json: bool,
 }
 
@@ -339,18 +389,17 @@ fn training_episodes(run: &Path, cfg: &TrainConfig) -> u64 {
 }
 
 /// `ddpg-pixels eval`.
-pub fn eval(arg: &Path, o: &EvalOptions) -> Result<(), CliError> {
+pub fn eval(o: &EvalArgs) -> Result<(), CliError> {
     if o.episodes == 0 {
         return Err(CliError::Input("--episodes must be at least 1".into()));
     }
-    let (run, ck) = locate_checkpoint(arg, &o.checkpoint)?;
+    let (run, ck) = locate_checkpoint(&o.run, &o.checkpoint)?;
     let cfg = read_config_file(&run.join("config.toml"))?;
-    let mut env = Env::new(cfg.env.clone()).map_err(|e| CliError::Runtime(e.to_string()))?;
+    let mut env = Env::new(cfg.env.clone())?;
     let mut agent = load_agent(&run, &ck, &cfg, &env)?;
     let stem = run.join("videos").join("eval_cli");
     if o.video {
-        std::fs::create_dir_all(run.join("videos"))
-            .map_err(|e| CliError::Runtime(e.to_string()))?;
+        std::fs::create_dir_all(run.join("videos"))?;
     }
     let (seeds, which) = match o.seed {
         None => (
@@ -417,24 +466,49 @@ pub fn eval(arg: &Path, o: &EvalOptions) -> Result<(), CliError> {
     Ok(())
 }
 
+/// `ddpg-pixels record` arguments (parsed by clap in `main.rs`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct RecordArgs {
+    /// Task name.
+    pub task: String,
+    /// A run directory or checkpoint file, or `random`.
+    #[arg(long, default_value = "random")]
+    pub policy: String,
+    /// Episodes to record.
+    #[arg(long, default_value_t = 1)]
+    pub episodes: usize,
+    /// Video side in pixels (the agent still sees its own image size).
+    #[arg(long, default_value_t = 256)]
+    pub size: usize,
+    /// Output directory for the videos.
+    #[arg(long, default_value = "videos")]
+    pub out: PathBuf,
+    /// GL back end: egl or osmesa.
+    #[arg(long)]
+    pub gl: Option<GlChoice>,
+    /// Seed of the episodes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
 /// `ddpg-pixels record`.
-pub fn record(
-    task: &str,
-    policy: &str,
-    episodes: usize,
-    size: usize,
-    out: &Path,
-    gl: Option<GlChoice>,
-    seed: u64,
-) -> Result<(), CliError> {
+pub fn record(r: &RecordArgs) -> Result<(), CliError> {
+    let (task, policy, episodes, size, out, seed) = (
+        r.task.as_str(),
+        r.policy.as_str(),
+        r.episodes,
+        r.size,
+        r.out.as_path(),
+        r.seed,
+    );
     if episodes == 0 || size == 0 || size > crate::render::MAX_RENDER_SIZE {
         return Err(CliError::Input(format!(
             "--episodes must be >= 1 and --size in 1..={}",
             crate::render::MAX_RENDER_SIZE
         )));
     }
-    crate::env::make_task(task).map_err(|e| CliError::Input(e.to_string()))?;
-    let gl = GlChoice::resolve(gl).map_err(|e| CliError::Input(e.to_string()))?;
+    crate::env::make_task(task).map_err(input)?;
+    let gl = GlChoice::resolve(r.gl).map_err(input)?;
     let (mut env, mut agent) = if policy == "random" {
         let env = Env::new(EnvConfig {
             task: task.into(),
@@ -442,8 +516,7 @@ pub fn record(
             action_repeat: 1,
             gl,
             ..Default::default()
-        })
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
+        })?;
         (env, None)
     } else {
         let (run, ck) = locate_checkpoint(Path::new(policy), "best")?;
@@ -457,15 +530,13 @@ pub fn record(
         if gl != GlChoice::Auto {
             cfg.env.gl = gl;
         }
-        let env = Env::new(cfg.env.clone()).map_err(|e| CliError::Runtime(e.to_string()))?;
+        let env = Env::new(cfg.env.clone())?;
         let agent = load_agent(&run, &ck, &cfg, &env)?;
         (env, Some(agent))
     };
     std::fs::create_dir_all(out)
         .map_err(|e| CliError::Runtime(format!("cannot create {}: {e}", out.display())))?;
-    let mut viewer = env
-        .open_viewer(size, gl)
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
+    let mut viewer = env.open_viewer(size, gl)?;
     let mut rng = crate::replay::ReplayRng::new(seed);
     for k in 0..episodes {
         let mut video = Video::new(
@@ -473,31 +544,19 @@ pub fn record(
             size as u32,
             10 * env.config().action_repeat as u32,
         );
-        let mut ts = env
-            .reset(Some(seed + k as u64))
-            .map_err(|e| CliError::Runtime(e.to_string()))?;
+        let mut ts = env.reset(Some(seed + k as u64))?;
         let mut ret = 0.0;
-        video.push(
-            viewer
-                .render(env.physics_mut())
-                .map_err(|e| CliError::Runtime(e.to_string()))?,
-        );
+        video.push(viewer.render(env.physics_mut())?);
         while !ts.last {
             let a = match agent.as_mut() {
-                Some(ag) => ag
-                    .act(ts.observation.view(), false, 0)
-                    .map_err(|e| CliError::Runtime(e.to_string()))?,
+                Some(ag) => ag.act(ts.observation.view(), false, 0)?,
                 None => (0..env.action_spec().dim)
                     .map(|_| rand::Rng::random_range(&mut rng, -1.0f32..1.0))
                     .collect(),
             };
-            ts = env.step(&a).map_err(|e| CliError::Runtime(e.to_string()))?;
+            ts = env.step(&a)?;
             ret += ts.reward;
-            video.push(
-                viewer
-                    .render(env.physics_mut())
-                    .map_err(|e| CliError::Runtime(e.to_string()))?,
-            );
+            video.push(viewer.render(env.physics_mut())?);
         }
         let stem = out.join(format!(
             "{task}_{}_ep{k}",
@@ -518,481 +577,34 @@ pub fn record(
     Ok(())
 }
 
-/// One group of runs in a comparison (same observation mode and preset).
-#[derive(Debug, Clone)]
-pub struct Group {
-    /// e.g. "pixels / default".
-    pub label: String,
-    /// (seed, run dir, eval rows, summary).
-    pub runs: Vec<(u64, PathBuf, Vec<crate::report::EvalRow>, Option<Summary>)>,
+/// `ddpg-pixels compare` arguments (parsed by clap in `main.rs`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct CompareArgs {
+    /// Run directories.
+    #[arg(required = true)]
+    pub runs: Vec<PathBuf>,
+    /// Env steps at which to report returns (comma-separated).
+    #[arg(long, default_value = "50000,100000", value_delimiter = ',')]
+    pub at: Vec<u64>,
+    /// A CSV of published curves to plot beside ours (columns agent,frame,episode_reward), e.g. results/anchors/drqv2_cartpole_swingup.csv.
+    #[arg(long)]
+    pub anchor: Option<PathBuf>,
+    /// Where to write compare.png, compare.md and curves.csv (per seed: env step, eval return).
+    #[arg(long, default_value = ".")]
+    pub out: PathBuf,
 }
 
-/// The group's scores at `step`, summarised over its seeds (mean, sample std, IQM and its 95%
-/// bootstrap interval): each seed's last evaluation at or before `step` and at most `step / 20`
-/// before it (so a run stopped early does not count with an old score). Seeds without such an
-/// evaluation are left out; `None` when no seed has one.
-pub fn value_at(group: &Group, step: u64) -> Option<stats::Summary> {
-    let vals: Vec<f64> = group
-        .runs
-        .iter()
-        .filter_map(|(_, _, rows, _)| {
-            rows.iter()
-                .rev()
-                .find(|r| r.step <= step && r.step + step / 20 >= step)
-                .map(|r| r.mean)
-        })
-        .collect();
-    stats::Summary::of(vals)
-}
-
-/// A comparison group's name: `obs / preset`, plus every agent or env setting that differs
-/// from the preset (e.g. `pixels / default (agent.precision=fp32)`), so that modified runs are
-/// never averaged with the preset's.
-pub fn group_label(cfg: &crate::train::config::TrainConfig) -> String {
-    let base = format!(
-        "{} / {}",
-        format!("{:?}", cfg.env.obs).to_lowercase(),
-        cfg.preset
-    );
-    let Ok(preset) =
-        crate::train::config::TrainConfig::preset(&cfg.preset, &cfg.env.task, cfg.env.obs)
-    else {
-        return base;
-    };
-    // The loop's own setting that changes what is learned (the rest of the top level, seeds,
-    // lengths, threads, logging and checkpoint intervals, does not).
-    let mut changed = Vec::new();
-    if cfg.updates_per_step != preset.updates_per_step {
-        changed.push(format!("updates_per_step={}", cfg.updates_per_step));
-    }
-    if cfg.actor_thread != preset.actor_thread {
-        changed.push(format!("actor_thread={}", cfg.actor_thread));
-    }
-    let sections = [
-        (
-            "agent",
-            serde_json::to_value(&cfg.agent),
-            serde_json::to_value(&preset.agent),
-        ),
-        (
-            "env",
-            serde_json::to_value(&cfg.env),
-            serde_json::to_value(&preset.env),
-        ),
-    ];
-    for (name, got, want) in sections {
-        let (Ok(serde_json::Value::Object(got)), Ok(serde_json::Value::Object(want))) = (got, want)
-        else {
-            continue;
-        };
-        for (k, v) in &got {
-            // The GL back end changes how frames are made, not what is learned.
-            if name == "env" && k == "gl" {
-                continue;
-            }
-            if want.get(k) != Some(v) {
-                let v = v
-                    .as_str()
-                    .map(str::to_string)
-                    .unwrap_or_else(|| v.to_string());
-                changed.push(format!("{name}.{k}={v}"));
-            }
-        }
-    }
-    if changed.is_empty() {
-        base
-    } else {
-        format!("{base} ({})", changed.join(", "))
-    }
-}
-
-/// The run directories of `compare`'s arguments: a run directory (it has a config.toml) as is;
-/// any other directory, such as a sweep's output root, stands for the run directories right
-/// under it, in name order.
-pub fn expand_run_dirs(args: &[PathBuf]) -> Result<Vec<PathBuf>, CliError> {
-    let mut out = Vec::new();
-    for a in args {
-        if a.join("config.toml").is_file() || !a.is_dir() {
-            out.push(a.clone());
-            continue;
-        }
-        let mut found: Vec<PathBuf> = std::fs::read_dir(a)
-            .map_err(|e| CliError::Input(format!("cannot read {}: {e}", a.display())))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.join("config.toml").is_file())
-            .collect();
-        if found.is_empty() {
-            return Err(CliError::Input(format!(
-                "{} is neither a run directory nor a folder of run directories",
-                a.display()
-            )));
-        }
-        found.sort();
-        out.append(&mut found);
-    }
-    Ok(out)
-}
-
-/// `ddpg-pixels compare`.
-pub fn compare(
-    runs: &[PathBuf],
-    at: &[u64],
-    anchor: Option<&Path>,
-    out: &Path,
-) -> Result<(), CliError> {
-    let mut groups: BTreeMap<String, Group> = BTreeMap::new();
-    let runs = expand_run_dirs(runs)?;
+/// `ddpg-pixels compare`: the report of [`crate::report::compare`] over the runs.
+pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
+    let runs = compare::expand_run_dirs(&a.runs)?;
     let mut loaded = Vec::with_capacity(runs.len());
-    for run in &runs {
-        loaded.push((run, read_config_file(&run.join("config.toml"))?));
+    for run in runs {
+        let cfg = read_config_file(&run.join("config.toml"))?;
+        loaded.push((run, cfg));
     }
-    // Runs of several tasks: each group's label starts with its task, so no group mixes tasks.
-    let tasks: std::collections::BTreeSet<String> =
-        loaded.iter().map(|(_, c)| c.env.task.clone()).collect();
-    for (run, cfg) in loaded {
-        let rows = read_eval_rows(run)
-            .map_err(|e| CliError::Input(format!("{}: no metrics ({e})", run.display())))?;
-        let summary: Option<Summary> = std::fs::read(run.join("summary.json"))
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok());
-        let label = if tasks.len() > 1 {
-            format!("{}: {}", cfg.env.task, group_label(&cfg))
-        } else {
-            group_label(&cfg)
-        };
-        groups
-            .entry(label.clone())
-            .or_insert_with(|| Group {
-                label,
-                runs: vec![],
-            })
-            .runs
-            .push((cfg.seed, run.clone(), rows, summary));
-    }
-    let mut md = String::new();
-    md.push_str("| runs | seeds |");
-    for s in at {
-        md.push_str(&format!(
-            " return @ {k}k: mean ± std (per seed) | IQM [95% CI] @ {k}k |",
-            k = s / 1000
-        ));
-    }
-    md.push_str(" wall-clock (s) | env steps/s | updates/s | peak memory (GB) |\n|---|---|");
-    for _ in at {
-        md.push_str("---|---|");
-    }
-    md.push_str("---|---|---|---|\n");
-    let mean = |xs: Vec<f64>| {
-        if xs.is_empty() {
-            None
-        } else {
-            Some(xs.iter().sum::<f64>() / xs.len() as f64)
-        }
-    };
-    let fmt =
-        |v: Option<f64>, p: usize| v.map(|v| format!("{v:.p$}")).unwrap_or_else(|| "-".into());
-    for g in groups.values() {
-        md.push_str(&format!("| {} | {} |", g.label, g.runs.len()));
-        for &s in at {
-            md.push_str(&match value_at(g, s) {
-                Some(v) => format!(
-                    " {:.0} ± {:.0} ({}) | {:.0} [{:.0}, {:.0}] |",
-                    v.mean,
-                    v.std,
-                    v.values
-                        .iter()
-                        .map(|x| format!("{x:.0}"))
-                        .collect::<Vec<_>>()
-                        .join(", "),
-                    v.iqm,
-                    v.iqm_ci.0,
-                    v.iqm_ci.1
-                ),
-                None => " - | - |".into(),
-            });
-        }
-        let sums: Vec<&Summary> = g.runs.iter().filter_map(|r| r.3.as_ref()).collect();
-        md.push_str(&format!(
-            " {} | {} | {} | {} |\n",
-            fmt(mean(sums.iter().map(|s| s.wall_seconds).collect()), 0),
-            fmt(
-                mean(sums.iter().map(|s| s.env_steps_per_second).collect()),
-                0
-            ),
-            fmt(mean(sums.iter().map(|s| s.updates_per_second).collect()), 1),
-            fmt(
-                mean(sums.iter().map(|s| s.peak_rss_bytes as f64 / 1e9).collect()),
-                2
-            ),
-        ));
-    }
-    let mut curves: Vec<Curve> = groups.values().map(group_curve).collect();
-    if let Some(a) = anchor {
-        // Published curves are cut at twice our longest run, so that ours stay readable.
-        let ours = curves
-            .iter()
-            .flat_map(|c| c.points.iter().map(|p| p.0))
-            .fold(0.0f64, f64::max);
-        for mut c in read_anchor(a)? {
-            if ours > 0.0 {
-                c.points.retain(|p| p.0 <= 2.0 * ours);
-            }
-            curves.push(c);
-        }
-    }
-    std::fs::create_dir_all(out).map_err(|e| CliError::Runtime(e.to_string()))?;
-    let png = out.join("compare.png");
-    learning_curves(
-        &png,
-        &format!(
-            "{}: eval return, mean ± std over seeds",
-            tasks.iter().cloned().collect::<Vec<_>>().join(", ")
-        ),
-        &curves,
-    )
-    .map_err(CliError::Runtime)?;
-    md.push_str(&format!(
-        "\nstd: the sample standard deviation over seeds (n - 1). IQM: the mean of the middle \
-         50% of the seeds' scores (the mean below 4 seeds); its 95% interval is the percentile \
-         interval of {} stratified bootstrap resamples of the seeds (rliable).\n",
-        stats::BOOTSTRAP_REPS
-    ));
-    std::fs::write(out.join("compare.md"), &md).map_err(|e| CliError::Runtime(e.to_string()))?;
-    let mut csv = String::from("group,seed,run,env_step,eval_return_mean,eval_return_std\n");
-    for g in groups.values() {
-        for (seed, dir, rows, _) in &g.runs {
-            for r in rows {
-                csv.push_str(&format!(
-                    "{},{seed},{},{},{:.3},{:.3}\n",
-                    g.label,
-                    dir.file_name()
-                        .map(|n| n.to_string_lossy().into_owned())
-                        .unwrap_or_default(),
-                    r.step,
-                    r.mean,
-                    r.std
-                ));
-            }
-        }
-    }
-    std::fs::write(out.join("curves.csv"), csv).map_err(|e| CliError::Runtime(e.to_string()))?;
-    print!("{md}");
-    println!("plot: {}", png.display());
+    let cmp = Comparison::of_runs(loaded)?;
+    let report = compare::write_report(&cmp, &a.at, a.anchor.as_deref(), &a.out)?;
+    print!("{}", report.markdown);
+    println!("plot: {}", report.png.display());
     Ok(())
-}
-
-fn group_curve(g: &Group) -> Curve {
-    let mut steps: Vec<u64> = g
-        .runs
-        .iter()
-        .flat_map(|r| r.2.iter().map(|e| e.step))
-        .collect();
-    steps.sort_unstable();
-    steps.dedup();
-    let points = steps
-        .into_iter()
-        .filter_map(|s| {
-            let vals: Vec<f64> = g
-                .runs
-                .iter()
-                .filter_map(|r| r.2.iter().find(|e| e.step == s).map(|e| e.mean))
-                .collect();
-            if vals.len() < g.runs.len() {
-                return None;
-            }
-            Some((s as f64, stats::mean(&vals), stats::sample_std(&vals)))
-        })
-        .collect();
-    Curve {
-        label: format!("ours: {} ({} seeds)", g.label, g.runs.len()),
-        points,
-    }
-}
-
-/// Read a published-curve CSV (columns include agent, frame, episode_reward).
-pub fn read_anchor(path: &Path) -> Result<Vec<Curve>, CliError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| CliError::Input(format!("cannot read --anchor {}: {e}", path.display())))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let col = |n: &str| header.iter().position(|h| h.trim() == n);
-    let (Some(ca), Some(cf), Some(cr)) = (col("agent"), col("frame"), col("episode_reward")) else {
-        return Err(CliError::Input(format!(
-            "{}: needs columns agent, frame, episode_reward",
-            path.display()
-        )));
-    };
-    let mut by: BTreeMap<String, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
-    for l in lines {
-        let f: Vec<&str> = l.split(',').collect();
-        if let (Some(a), Some(fr), Some(r)) = (
-            f.get(ca),
-            f.get(cf).and_then(|v| v.parse::<f64>().ok()),
-            f.get(cr).and_then(|v| v.parse::<f64>().ok()),
-        ) {
-            by.entry(a.to_string())
-                .or_default()
-                .entry(fr as u64)
-                .or_default()
-                .push(r);
-        }
-    }
-    Ok(by
-        .into_iter()
-        .map(|(agent, pts)| Curve {
-            label: format!("{agent} (published)"),
-            points: pts
-                .into_iter()
-                .map(|(s, v)| (s as f64, stats::mean(&v), stats::sample_std(&v)))
-                .collect(),
-        })
-        .collect())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::train::config::TrainConfig;
-
-    #[test]
-    fn group_labels_name_what_differs_from_the_preset() {
-        let mut c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::Pixels).unwrap();
-        assert_eq!(group_label(&c), "pixels / default");
-        // Seeds, lengths and threads do not change the group; nor does the GL back end.
-        c.seed = 7;
-        c.steps = 5;
-        c.threads = 1;
-        c.env.gl = GlChoice::Osmesa;
-        assert_eq!(group_label(&c), "pixels / default");
-        c.agent.precision = crate::agent::Precision::Fp32;
-        c.agent.augment = false;
-        assert_eq!(
-            group_label(&c),
-            "pixels / default (agent.augment=false, agent.precision=fp32)"
-        );
-        c.env.action_repeat = 4;
-        assert!(group_label(&c).ends_with("env.action_repeat=4)"));
-        c.updates_per_step = 1;
-        assert!(group_label(&c).starts_with("pixels / default (updates_per_step=1, agent."));
-        c.actor_thread = true;
-        assert!(group_label(&c).contains("updates_per_step=1, actor_thread=true, agent."));
-        let s = TrainConfig::preset("paper", "cartpole_swingup", ObsMode::State).unwrap();
-        assert_eq!(group_label(&s), "state / paper");
-    }
-
-    /// A hand-written run directory: config.toml of `obs`/default with `seed`, and eval rows
-    /// (step, mean) in metrics.jsonl.
-    fn fake_run(root: &Path, name: &str, obs: ObsMode, seed: u64, evals: &[(u64, f64)]) -> PathBuf {
-        let d = root.join(name);
-        std::fs::create_dir_all(&d).unwrap();
-        let mut c = TrainConfig::preset("default", "cartpole_swingup", obs).unwrap();
-        c.seed = seed;
-        std::fs::write(
-            d.join("config.toml"),
-            toml::to_string(&c.to_toml()).unwrap(),
-        )
-        .unwrap();
-        let lines: Vec<String> = evals
-            .iter()
-            .map(|(s, m)| {
-                serde_json::json!({"kind": "eval", "step": s, "mean": m, "std": 1.0, "min": m,
-                    "max": m, "episodes": 10, "wall": 1.0})
-                .to_string()
-            })
-            .collect();
-        std::fs::write(d.join("metrics.jsonl"), lines.join("\n") + "\n").unwrap();
-        d
-    }
-
-    #[test]
-    fn compare_reads_values_at_steps_and_curves_by_hand() {
-        let tmp = tempfile::tempdir().unwrap();
-        let root = tmp.path().join("sweep");
-        // Seed 3 stopped early (its last eval 60k) and lacks the 20k row.
-        let runs = [
-            fake_run(
-                &root,
-                "a",
-                ObsMode::Pixels,
-                1,
-                &[(10_000, 100.0), (20_000, 200.0), (100_000, 700.0)],
-            ),
-            fake_run(
-                &root,
-                "b",
-                ObsMode::Pixels,
-                2,
-                &[(10_000, 120.0), (20_000, 260.0), (99_000, 500.0)],
-            ),
-            fake_run(
-                &root,
-                "c",
-                ObsMode::Pixels,
-                3,
-                &[(10_000, 110.0), (60_000, 400.0)],
-            ),
-            fake_run(&root, "s", ObsMode::State, 1, &[(10_000, 300.0)]),
-        ];
-        let group = |names: &[usize]| Group {
-            label: "g".into(),
-            runs: names
-                .iter()
-                .map(|&i| {
-                    let rows = read_eval_rows(&runs[i]).unwrap();
-                    (i as u64, runs[i].clone(), rows, None)
-                })
-                .collect(),
-        };
-        let g = group(&[0, 1, 2]);
-        // At 100k: each seed's last eval at or before 100k and at most 5k before it; seed 3's
-        // 60k row is too old and is left out.
-        let v = value_at(&g, 100_000).unwrap();
-        assert_eq!(v.values, vec![700.0, 500.0]);
-        assert_eq!(v.mean, 600.0);
-        assert!(
-            (v.std - 141.421_356_237).abs() < 1e-6,
-            "sample std (n - 1): {}",
-            v.std
-        );
-        let v = value_at(&g, 10_000).unwrap();
-        assert_eq!(v.values, vec![100.0, 120.0, 110.0]);
-        assert!((v.std - 10.0).abs() < 1e-12);
-        assert!(value_at(&g, 5_000).is_none());
-        // The curve keeps only the steps every seed has: 10k (20k lacks seed 3).
-        let c = group_curve(&g);
-        assert_eq!(c.points.len(), 1);
-        assert_eq!(c.points[0], (10_000.0, 110.0, 10.0));
-        // An anchor CSV: means over its seeds per frame, sample std.
-        let csv = tmp.path().join("anchor.csv");
-        std::fs::write(
-            &csv,
-            "frame,episode_reward,agent,seed\n0,10,drq,1\n0,20,drq,2\n100,30,drq,1\n100,50,drq,2\n",
-        )
-        .unwrap();
-        let a = read_anchor(&csv).unwrap();
-        assert_eq!(a.len(), 1);
-        assert_eq!(a[0].points[0], (0.0, 15.0, 50f64.sqrt()));
-        assert_eq!(a[0].points[1], (100.0, 40.0, 200f64.sqrt()));
-        std::fs::write(&csv, "frame,reward\n0,1\n").unwrap();
-        assert!(matches!(read_anchor(&csv), Err(CliError::Input(_))));
-        // compare over the sweep's root: two groups, the table's numbers.
-        let out = tmp.path().join("out");
-        compare(std::slice::from_ref(&root), &[10_000, 100_000], None, &out).unwrap();
-        let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
-        let pixels = md
-            .lines()
-            .find(|l| l.starts_with("| pixels / default |"))
-            .unwrap();
-        assert!(
-            pixels.contains("| 3 | 110 ± 10 (100, 120, 110) | 110 [100, 120] |"),
-            "{pixels}"
-        );
-        assert!(pixels.contains("| 600 ± 141 (700, 500) |"), "{pixels}");
-        assert!(
-            md.lines()
-                .any(|l| l.starts_with("| state / default | 1 | 300 ± 0 (300)")),
-            "{md}"
-        );
-        assert!(md.contains("sample standard deviation"), "{md}");
-    }
 }

@@ -1,9 +1,11 @@
 //! Learning-curve plots (PNG) with plotters: one line per group, mean with a shaded band of
-//! one standard deviation over seeds.
+//! one standard deviation over seeds, and the legend in a strip below the plot area, where it
+//! covers no curve.
 
 use std::path::Path;
 
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 /// One curve: (env step, mean, std) points.
 pub struct Curve {
@@ -22,6 +24,13 @@ fn register_font() {
     });
 }
 
+/// Height of the plot (caption, axes and plot area) in pixels; the legend strip adds to it.
+const PLOT_HEIGHT: u32 = 560;
+/// Height of one legend row in pixels.
+const LEGEND_ROW: u32 = 20;
+/// Where the legend's lines start: under the plot area (margin + y label area).
+const LEGEND_X: i32 = 15 + 60;
+
 /// Draw curves to a PNG; writes to a temporary file and renames.
 pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(), String> {
     register_font();
@@ -31,9 +40,11 @@ pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(),
         .flat_map(|c| c.points.iter().map(|p| p.0))
         .fold(1.0, f64::max);
     {
-        let root = BitMapBackend::new(&tmp, (900, 560)).into_drawing_area();
+        let legend_h = LEGEND_ROW * curves.len() as u32 + 10;
+        let root = BitMapBackend::new(&tmp, (900, PLOT_HEIGHT + legend_h)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
-        let mut chart = ChartBuilder::on(&root)
+        let (plot, legend) = root.split_vertically(PLOT_HEIGHT);
+        let mut chart = ChartBuilder::on(&plot)
             .caption(title, ("sans-serif", 22))
             .margin(15)
             .x_label_area_size(45)
@@ -72,11 +83,7 @@ pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(),
                     c.points.iter().map(|p| (p.0, p.1)),
                     color.stroke_width(2),
                 ))
-                .map_err(|e| e.to_string())?
-                .label(c.label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
+                .map_err(|e| e.to_string())?;
             chart
                 .draw_series(
                     c.points
@@ -85,14 +92,23 @@ pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(),
                 )
                 .map_err(|e| e.to_string())?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerRight)
-            .label_font(("sans-serif", 14))
-            .draw()
-            .map_err(|e| e.to_string())?;
+        for (i, c) in curves.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            let y = (LEGEND_ROW * i as u32 + LEGEND_ROW / 2) as i32;
+            legend
+                .draw(&PathElement::new(
+                    vec![(LEGEND_X, y), (LEGEND_X + 18, y)],
+                    color.stroke_width(2),
+                ))
+                .map_err(|e| e.to_string())?;
+            let style = ("sans-serif", 14)
+                .into_font()
+                .color(&BLACK)
+                .pos(Pos::new(HPos::Left, VPos::Center));
+            legend
+                .draw(&Text::new(c.label.clone(), (LEGEND_X + 26, y), style))
+                .map_err(|e| e.to_string())?;
+        }
         root.present().map_err(|e| e.to_string())?;
     }
     std::fs::rename(&tmp, path).map_err(|e| e.to_string())

@@ -26,6 +26,21 @@ pub fn sample_std(xs: &[f64]) -> f64 {
     }
 }
 
+/// Population standard deviation (divides by n); NaN when empty.
+pub fn population_std(xs: &[f64]) -> f64 {
+    if xs.is_empty() {
+        return f64::NAN;
+    }
+    let m = mean(xs);
+    (xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / xs.len() as f64).sqrt()
+}
+
+/// Mean and sample standard deviation of `xs` (see [`mean`] and [`sample_std`]), as every
+/// mean ± std over seeds reports it.
+pub fn mean_sample_std(xs: &[f64]) -> (f64, f64) {
+    (mean(xs), sample_std(xs))
+}
+
 /// Interquartile mean: the mean of the values left after cutting `floor(n / 4)` of the
 /// lowest and as many of the highest (scipy's `trim_mean(x, 0.25)`, which rliable uses). With
 /// fewer than 4 values nothing is cut and it is the mean. NaN when empty.

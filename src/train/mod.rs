@@ -826,11 +826,17 @@ fn hex_rng(s: &str) -> Option<ReplayRng> {
     ReplayRng::from_bytes(&b)
 }
 
-/// Mean, spread and range of returns as an eval row.
+/// Mean, spread (the population standard deviation over the episodes) and range of returns
+/// as an eval row; mean and std are 0 without returns.
 pub fn stats_row(step: u64, returns: &[f64], wall: f64) -> EvalRow {
-    let n = returns.len().max(1) as f64;
-    let mean = returns.iter().sum::<f64>() / n;
-    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let (mean, std) = if returns.is_empty() {
+        (0.0, 0.0)
+    } else {
+        (
+            crate::report::stats::mean(returns),
+            crate::report::stats::population_std(returns),
+        )
+    };
     EvalRow {
         step,
         mean,

@@ -1,0 +1,563 @@
+//! The report of `ddpg-pixels compare`: runs grouped by what they trained (task, observation,
+//! preset and every setting that differs from the preset), their scores at chosen env steps
+//! (`compare.md`), their learning curves beside any published ones (`compare.png`) and every
+//! seed's evaluations (`curves.csv`).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use super::plot::{Curve, learning_curves};
+use super::{EvalRow, read_eval_rows, stats};
+use crate::train::Summary;
+use crate::train::config::TrainConfig;
+
+/// A comparison's failure: bad input (runs, anchor file) or a report that could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    /// A run or the anchor file is missing or malformed.
+    #[error("{0}")]
+    Input(String),
+    /// Writing the report failed.
+    #[error("{0}")]
+    Output(String),
+}
+
+impl From<std::io::Error> for CompareError {
+    fn from(e: std::io::Error) -> Self {
+        CompareError::Output(e.to_string())
+    }
+}
+
+/// One group of runs in a comparison (same task, observation mode, preset and settings).
+#[derive(Debug, Clone)]
+pub struct Group {
+    /// e.g. "pixels / default".
+    pub label: String,
+    /// (seed, run dir, eval rows, summary).
+    pub runs: Vec<(u64, PathBuf, Vec<EvalRow>, Option<Summary>)>,
+}
+
+/// Runs grouped for a comparison.
+#[derive(Debug, Clone)]
+pub struct Comparison {
+    /// The groups by label.
+    pub groups: BTreeMap<String, Group>,
+    /// The tasks of the runs.
+    pub tasks: BTreeSet<String>,
+}
+
+/// "1 seed", "2 seeds".
+pub fn seeds_text(n: usize) -> String {
+    if n == 1 {
+        "1 seed".into()
+    } else {
+        format!("{n} seeds")
+    }
+}
+
+impl Comparison {
+    /// Groups runs (each a run directory and its configuration), reading their evaluations
+    /// (metrics) and summary.json where there is one. With runs of several tasks each group's
+    /// label starts with its task, so that no group mixes tasks.
+    pub fn of_runs(runs: Vec<(PathBuf, TrainConfig)>) -> Result<Comparison, CompareError> {
+        let tasks: BTreeSet<String> = runs.iter().map(|(_, c)| c.env.task.clone()).collect();
+        let mut groups: BTreeMap<String, Group> = BTreeMap::new();
+        for (run, cfg) in runs {
+            let rows = read_eval_rows(&run)
+                .map_err(|e| CompareError::Input(format!("{}: no metrics ({e})", run.display())))?;
+            let summary: Option<Summary> = std::fs::read(run.join("summary.json"))
+                .ok()
+                .and_then(|b| serde_json::from_slice(&b).ok());
+            let label = if tasks.len() > 1 {
+                format!("{}: {}", cfg.env.task, group_label(&cfg))
+            } else {
+                group_label(&cfg)
+            };
+            groups
+                .entry(label.clone())
+                .or_insert_with(|| Group {
+                    label,
+                    runs: vec![],
+                })
+                .runs
+                .push((cfg.seed, run, rows, summary));
+        }
+        Ok(Comparison { groups, tasks })
+    }
+
+    /// The markdown table: per group, the scores at each step of `at` and the runs' mean
+    /// speed and memory, then a note on the statistics.
+    pub fn markdown(&self, at: &[u64]) -> String {
+        let mut md = String::new();
+        md.push_str("| runs | seeds |");
+        for s in at {
+            md.push_str(&format!(
+                " return @ {k}k: mean ± std (per seed) | IQM [95% CI] @ {k}k |",
+                k = s / 1000
+            ));
+        }
+        md.push_str(" wall-clock (s) | env steps/s | updates/s | peak memory (GB) |\n|---|---|");
+        for _ in at {
+            md.push_str("---|---|");
+        }
+        md.push_str("---|---|---|---|\n");
+        let mean = |xs: Vec<f64>| (!xs.is_empty()).then(|| stats::mean(&xs));
+        let fmt =
+            |v: Option<f64>, p: usize| v.map(|v| format!("{v:.p$}")).unwrap_or_else(|| "-".into());
+        for g in self.groups.values() {
+            md.push_str(&format!("| {} | {} |", g.label, g.runs.len()));
+            for &s in at {
+                md.push_str(&match value_at(g, s) {
+                    Some(v) => format!(
+                        " {:.0} ± {:.0} ({}) | {:.0} [{:.0}, {:.0}] |",
+                        v.mean,
+                        v.std,
+                        v.values
+                            .iter()
+                            .map(|x| format!("{x:.0}"))
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                        v.iqm,
+                        v.iqm_ci.0,
+                        v.iqm_ci.1
+                    ),
+                    None => " - | - |".into(),
+                });
+            }
+            let sums: Vec<&Summary> = g.runs.iter().filter_map(|r| r.3.as_ref()).collect();
+            md.push_str(&format!(
+                " {} | {} | {} | {} |\n",
+                fmt(mean(sums.iter().map(|s| s.wall_seconds).collect()), 0),
+                fmt(
+                    mean(sums.iter().map(|s| s.env_steps_per_second).collect()),
+                    0
+                ),
+                fmt(mean(sums.iter().map(|s| s.updates_per_second).collect()), 1),
+                fmt(
+                    mean(sums.iter().map(|s| s.peak_rss_bytes as f64 / 1e9).collect()),
+                    2
+                ),
+            ));
+        }
+        md.push_str(&format!(
+            "\nstd: the sample standard deviation over seeds (n - 1). IQM: the mean of the middle \
+             50% of the seeds' scores (the mean below 4 seeds); its 95% interval is the percentile \
+             interval of {} stratified bootstrap resamples of the seeds (rliable).\n",
+            stats::BOOTSTRAP_REPS
+        ));
+        md
+    }
+
+    /// Every seed's evaluations: group, seed, run, env step, eval return mean and std.
+    pub fn curves_csv(&self) -> String {
+        let mut csv = String::from("group,seed,run,env_step,eval_return_mean,eval_return_std\n");
+        for g in self.groups.values() {
+            for (seed, dir, rows, _) in &g.runs {
+                for r in rows {
+                    csv.push_str(&format!(
+                        "{},{seed},{},{},{:.3},{:.3}\n",
+                        g.label,
+                        dir.file_name()
+                            .map(|n| n.to_string_lossy().into_owned())
+                            .unwrap_or_default(),
+                        r.step,
+                        r.mean,
+                        r.std
+                    ));
+                }
+            }
+        }
+        csv
+    }
+
+    /// The groups' curves, then the published curves of `anchor` cut at twice our longest run
+    /// (so that ours stay readable).
+    pub fn curves(&self, anchor: Option<&Path>) -> Result<Vec<Curve>, CompareError> {
+        let mut curves: Vec<Curve> = self.groups.values().map(group_curve).collect();
+        if let Some(a) = anchor {
+            let ours = curves
+                .iter()
+                .flat_map(|c| c.points.iter().map(|p| p.0))
+                .fold(0.0f64, f64::max);
+            for mut c in read_anchor(a)? {
+                if ours > 0.0 {
+                    c.points.retain(|p| p.0 <= 2.0 * ours);
+                }
+                curves.push(c);
+            }
+        }
+        Ok(curves)
+    }
+
+    /// The plot's title, naming the runs' tasks.
+    pub fn title(&self) -> String {
+        format!(
+            "{}: eval return, mean ± std over seeds",
+            self.tasks.iter().cloned().collect::<Vec<_>>().join(", ")
+        )
+    }
+}
+
+/// The files a comparison wrote.
+#[derive(Debug, Clone)]
+pub struct Report {
+    /// The markdown table (also in `compare.md`).
+    pub markdown: String,
+    /// The plot.
+    pub png: PathBuf,
+}
+
+/// Writes `compare.png` (with the curves of `anchor`, if given), `compare.md` (scores at the
+/// steps of `at`) and `curves.csv` into `out`, creating it.
+pub fn write_report(
+    cmp: &Comparison,
+    at: &[u64],
+    anchor: Option<&Path>,
+    out: &Path,
+) -> Result<Report, CompareError> {
+    let md = cmp.markdown(at);
+    let curves = cmp.curves(anchor)?;
+    std::fs::create_dir_all(out)?;
+    let png = out.join("compare.png");
+    learning_curves(&png, &cmp.title(), &curves).map_err(CompareError::Output)?;
+    std::fs::write(out.join("compare.md"), &md)?;
+    std::fs::write(out.join("curves.csv"), cmp.curves_csv())?;
+    Ok(Report { markdown: md, png })
+}
+
+/// The run directories of `compare`'s arguments: a run directory (it has a config.toml) as is;
+/// any other directory, such as a sweep's output root, stands for the run directories right
+/// under it, in name order.
+pub fn expand_run_dirs(args: &[PathBuf]) -> Result<Vec<PathBuf>, CompareError> {
+    let mut out = Vec::new();
+    for a in args {
+        if a.join("config.toml").is_file() || !a.is_dir() {
+            out.push(a.clone());
+            continue;
+        }
+        let mut found: Vec<PathBuf> = std::fs::read_dir(a)
+            .map_err(|e| CompareError::Input(format!("cannot read {}: {e}", a.display())))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join("config.toml").is_file())
+            .collect();
+        if found.is_empty() {
+            return Err(CompareError::Input(format!(
+                "{} is neither a run directory nor a folder of run directories",
+                a.display()
+            )));
+        }
+        found.sort();
+        out.append(&mut found);
+    }
+    Ok(out)
+}
+
+/// The group's scores at `step`, summarised over its seeds (mean, sample std, IQM and its 95%
+/// bootstrap interval): each seed's last evaluation at or before `step` and at most `step / 20`
+/// before it (so a run stopped early does not count with an old score). Seeds without such an
+/// evaluation are left out; `None` when no seed has one.
+pub fn value_at(group: &Group, step: u64) -> Option<stats::Summary> {
+    let vals: Vec<f64> = group
+        .runs
+        .iter()
+        .filter_map(|(_, _, rows, _)| {
+            rows.iter()
+                .rev()
+                .find(|r| r.step <= step && r.step + step / 20 >= step)
+                .map(|r| r.mean)
+        })
+        .collect();
+    stats::Summary::of(vals)
+}
+
+/// A comparison group's name: `obs / preset`, plus every agent or env setting that differs
+/// from the preset (e.g. `pixels / default (agent.precision=fp32)`), so that modified runs are
+/// never averaged with the preset's.
+pub fn group_label(cfg: &TrainConfig) -> String {
+    let base = format!(
+        "{} / {}",
+        format!("{:?}", cfg.env.obs).to_lowercase(),
+        cfg.preset
+    );
+    let Ok(preset) = TrainConfig::preset(&cfg.preset, &cfg.env.task, cfg.env.obs) else {
+        return base;
+    };
+    // The loop's own setting that changes what is learned (the rest of the top level, seeds,
+    // lengths, threads, logging and checkpoint intervals, does not).
+    let mut changed = Vec::new();
+    if cfg.updates_per_step != preset.updates_per_step {
+        changed.push(format!("updates_per_step={}", cfg.updates_per_step));
+    }
+    if cfg.actor_thread != preset.actor_thread {
+        changed.push(format!("actor_thread={}", cfg.actor_thread));
+    }
+    let sections = [
+        (
+            "agent",
+            serde_json::to_value(&cfg.agent),
+            serde_json::to_value(&preset.agent),
+        ),
+        (
+            "env",
+            serde_json::to_value(&cfg.env),
+            serde_json::to_value(&preset.env),
+        ),
+    ];
+    for (name, got, want) in sections {
+        let (Ok(serde_json::Value::Object(got)), Ok(serde_json::Value::Object(want))) = (got, want)
+        else {
+            continue;
+        };
+        for (k, v) in &got {
+            // The GL back end changes how frames are made, not what is learned.
+            if name == "env" && k == "gl" {
+                continue;
+            }
+            if want.get(k) != Some(v) {
+                let v = v
+                    .as_str()
+                    .map(str::to_string)
+                    .unwrap_or_else(|| v.to_string());
+                changed.push(format!("{name}.{k}={v}"));
+            }
+        }
+    }
+    if changed.is_empty() {
+        base
+    } else {
+        format!("{base} ({})", changed.join(", "))
+    }
+}
+
+/// The group's learning curve: mean and sample std over its seeds at each env step that every
+/// seed evaluated at.
+pub fn group_curve(g: &Group) -> Curve {
+    let mut steps: Vec<u64> = g
+        .runs
+        .iter()
+        .flat_map(|r| r.2.iter().map(|e| e.step))
+        .collect();
+    steps.sort_unstable();
+    steps.dedup();
+    let points = steps
+        .into_iter()
+        .filter_map(|s| {
+            let vals: Vec<f64> = g
+                .runs
+                .iter()
+                .filter_map(|r| r.2.iter().find(|e| e.step == s).map(|e| e.mean))
+                .collect();
+            if vals.len() < g.runs.len() {
+                return None;
+            }
+            let (mean, std) = stats::mean_sample_std(&vals);
+            Some((s as f64, mean, std))
+        })
+        .collect();
+    Curve {
+        label: format!("ours: {} ({})", g.label, seeds_text(g.runs.len())),
+        points,
+    }
+}
+
+/// Read a published-curve CSV (columns include agent, frame, episode_reward): one curve per
+/// agent, the mean and sample std over its rows at each frame.
+pub fn read_anchor(path: &Path) -> Result<Vec<Curve>, CompareError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        CompareError::Input(format!("cannot read --anchor {}: {e}", path.display()))
+    })?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |n: &str| header.iter().position(|h| h.trim() == n);
+    let (Some(ca), Some(cf), Some(cr)) = (col("agent"), col("frame"), col("episode_reward")) else {
+        return Err(CompareError::Input(format!(
+            "{}: needs columns agent, frame, episode_reward",
+            path.display()
+        )));
+    };
+    let mut by: BTreeMap<String, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        if let (Some(a), Some(fr), Some(r)) = (
+            f.get(ca),
+            f.get(cf).and_then(|v| v.parse::<f64>().ok()),
+            f.get(cr).and_then(|v| v.parse::<f64>().ok()),
+        ) {
+            by.entry(a.to_string())
+                .or_default()
+                .entry(fr as u64)
+                .or_default()
+                .push(r);
+        }
+    }
+    Ok(by
+        .into_iter()
+        .map(|(agent, pts)| Curve {
+            label: format!("{agent} (published)"),
+            points: pts
+                .into_iter()
+                .map(|(s, v)| {
+                    let (mean, std) = stats::mean_sample_std(&v);
+                    (s as f64, mean, std)
+                })
+                .collect(),
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::ObsMode;
+    use crate::render::GlChoice;
+
+    #[test]
+    fn group_labels_name_what_differs_from_the_preset() {
+        let mut c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::Pixels).unwrap();
+        assert_eq!(group_label(&c), "pixels / default");
+        // Seeds, lengths and threads do not change the group; nor does the GL back end.
+        c.seed = 7;
+        c.steps = 5;
+        c.threads = 1;
+        c.env.gl = GlChoice::Osmesa;
+        assert_eq!(group_label(&c), "pixels / default");
+        c.agent.precision = crate::agent::Precision::Fp32;
+        c.agent.augment = false;
+        assert_eq!(
+            group_label(&c),
+            "pixels / default (agent.augment=false, agent.precision=fp32)"
+        );
+        c.env.action_repeat = 4;
+        assert!(group_label(&c).ends_with("env.action_repeat=4)"));
+        c.updates_per_step = 1;
+        assert!(group_label(&c).starts_with("pixels / default (updates_per_step=1, agent."));
+        c.actor_thread = true;
+        assert!(group_label(&c).contains("updates_per_step=1, actor_thread=true, agent."));
+        let s = TrainConfig::preset("paper", "cartpole_swingup", ObsMode::State).unwrap();
+        assert_eq!(group_label(&s), "state / paper");
+    }
+
+    /// A hand-written run directory: config.toml of `obs`/default with `seed`, and eval rows
+    /// (step, mean) in metrics.jsonl.
+    fn fake_run(root: &Path, name: &str, obs: ObsMode, seed: u64, evals: &[(u64, f64)]) -> PathBuf {
+        let d = root.join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        let mut c = TrainConfig::preset("default", "cartpole_swingup", obs).unwrap();
+        c.seed = seed;
+        std::fs::write(
+            d.join("config.toml"),
+            toml::to_string(&c.to_toml()).unwrap(),
+        )
+        .unwrap();
+        let lines: Vec<String> = evals
+            .iter()
+            .map(|(s, m)| {
+                serde_json::json!({"kind": "eval", "step": s, "mean": m, "std": 1.0, "min": m,
+                    "max": m, "episodes": 10, "wall": 1.0})
+                .to_string()
+            })
+            .collect();
+        std::fs::write(d.join("metrics.jsonl"), lines.join("\n") + "\n").unwrap();
+        d
+    }
+
+    #[test]
+    fn compare_reads_values_at_steps_and_curves_by_hand() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("sweep");
+        // Seed 3 stopped early (its last eval 60k) and lacks the 20k row.
+        let runs = [
+            fake_run(
+                &root,
+                "a",
+                ObsMode::Pixels,
+                1,
+                &[(10_000, 100.0), (20_000, 200.0), (100_000, 700.0)],
+            ),
+            fake_run(
+                &root,
+                "b",
+                ObsMode::Pixels,
+                2,
+                &[(10_000, 120.0), (20_000, 260.0), (99_000, 500.0)],
+            ),
+            fake_run(
+                &root,
+                "c",
+                ObsMode::Pixels,
+                3,
+                &[(10_000, 110.0), (60_000, 400.0)],
+            ),
+            fake_run(&root, "s", ObsMode::State, 1, &[(10_000, 300.0)]),
+        ];
+        let group = |names: &[usize]| Group {
+            label: "g".into(),
+            runs: names
+                .iter()
+                .map(|&i| {
+                    let rows = read_eval_rows(&runs[i]).unwrap();
+                    (i as u64, runs[i].clone(), rows, None)
+                })
+                .collect(),
+        };
+        let g = group(&[0, 1, 2]);
+        // At 100k: each seed's last eval at or before 100k and at most 5k before it; seed 3's
+        // 60k row is too old and is left out.
+        let v = value_at(&g, 100_000).unwrap();
+        assert_eq!(v.values, vec![700.0, 500.0]);
+        assert_eq!(v.mean, 600.0);
+        assert!(
+            (v.std - 141.421_356_237).abs() < 1e-6,
+            "sample std (n - 1): {}",
+            v.std
+        );
+        let v = value_at(&g, 10_000).unwrap();
+        assert_eq!(v.values, vec![100.0, 120.0, 110.0]);
+        assert!((v.std - 10.0).abs() < 1e-12);
+        assert!(value_at(&g, 5_000).is_none());
+        // The curve keeps only the steps every seed has: 10k (20k lacks seed 3).
+        let c = group_curve(&g);
+        assert_eq!(c.points.len(), 1);
+        assert_eq!(c.points[0], (10_000.0, 110.0, 10.0));
+        assert_eq!(c.label, "ours: g (3 seeds)");
+        assert_eq!(group_curve(&group(&[3])).label, "ours: g (1 seed)");
+        // An anchor CSV: means over its seeds per frame, sample std.
+        let csv = tmp.path().join("anchor.csv");
+        std::fs::write(
+            &csv,
+            "frame,episode_reward,agent,seed\n0,10,drq,1\n0,20,drq,2\n100,30,drq,1\n100,50,drq,2\n",
+        )
+        .unwrap();
+        let a = read_anchor(&csv).unwrap();
+        assert_eq!(a.len(), 1);
+        assert_eq!(a[0].points[0], (0.0, 15.0, 50f64.sqrt()));
+        assert_eq!(a[0].points[1], (100.0, 40.0, 200f64.sqrt()));
+        std::fs::write(&csv, "frame,reward\n0,1\n").unwrap();
+        assert!(matches!(read_anchor(&csv), Err(CompareError::Input(_))));
+        // compare over the sweep's root: two groups, the table's numbers.
+        let out = tmp.path().join("out");
+        crate::cli::compare(&crate::cli::CompareArgs {
+            runs: vec![root.clone()],
+            at: vec![10_000, 100_000],
+            anchor: None,
+            out: out.clone(),
+        })
+        .unwrap();
+        let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
+        let pixels = md
+            .lines()
+            .find(|l| l.starts_with("| pixels / default |"))
+            .unwrap();
+        assert!(
+            pixels.contains("| 3 | 110 ± 10 (100, 120, 110) | 110 [100, 120] |"),
+            "{pixels}"
+        );
+        assert!(pixels.contains("| 600 ± 141 (700, 500) |"), "{pixels}");
+        assert!(
+            md.lines()
+                .any(|l| l.starts_with("| state / default | 1 | 300 ± 0 (300)")),
+            "{md}"
+        );
+        assert!(md.contains("sample standard deviation"), "{md}");
+    }
+}
