@@ -254,7 +254,7 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
     });
     let cfg = trainer.config().clone();
     eprintln!(
-        "training {} from {:?} ({} preset), {} env steps, seed {}, into {}",
+        "training {} from {} ({} preset), {} env steps, seed {}, into {}",
         cfg.env.task,
         cfg.env.obs,
         cfg.preset,

@@ -745,3 +745,11 @@ fn hwc_and_chw_conversions_are_inverse() {
     assert_eq!(chw[2 * 6 + 5], 212);
     assert_eq!(chw_to_hwc(&chw, h, w), hwc);
 }
+
+#[test]
+fn obs_mode_prints_as_typed() {
+    for (mode, name) in [(ObsMode::Pixels, "pixels"), (ObsMode::State, "state")] {
+        assert_eq!(mode.to_string(), name);
+        assert_eq!(name.parse::<ObsMode>().unwrap(), mode);
+    }
+}

@@ -74,6 +74,22 @@ pub enum ObsMode {
     State,
 }
 
+impl ObsMode {
+    /// The name as the command line and config files spell it: `pixels` or `state`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ObsMode::Pixels => "pixels",
+            ObsMode::State => "state",
+        }
+    }
+}
+
+impl std::fmt::Display for ObsMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 impl std::str::FromStr for ObsMode {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {

@@ -274,11 +274,7 @@ pub fn value_at(group: &Group, step: u64) -> Option<stats::Summary> {
 /// from the preset (e.g. `pixels / default (agent.precision=fp32)`), so that modified runs are
 /// never averaged with the preset's.
 pub fn group_label(cfg: &TrainConfig) -> String {
-    let base = format!(
-        "{} / {}",
-        format!("{:?}", cfg.env.obs).to_lowercase(),
-        cfg.preset
-    );
+    let base = format!("{} / {}", cfg.env.obs, cfg.preset);
     let Ok(preset) = TrainConfig::preset(&cfg.preset, &cfg.env.task, cfg.env.obs) else {
         return base;
     };

@@ -703,7 +703,7 @@ impl Trainer {
             .map_err(|e| TrainError::io(&self.dir.path.join("metrics.jsonl"), e))?;
         let curve = Curve {
             label: format!(
-                "{} {:?} seed {}",
+                "{} {} seed {}",
                 self.cfg.preset, self.cfg.env.obs, self.cfg.seed
             )
             .to_lowercase(),

@@ -182,11 +182,10 @@ impl RunDir {
 
     /// A fresh default name under `runs/`: task_obs_preset_seedN, with -2, -3... if taken.
     pub fn default_path(cfg: &TrainConfig) -> PathBuf {
-        let obs = match cfg.env.obs {
-            crate::env::ObsMode::Pixels => "pixels",
-            crate::env::ObsMode::State => "state",
-        };
-        let base = format!("{}_{obs}_{}_seed{}", cfg.env.task, cfg.preset, cfg.seed);
+        let base = format!(
+            "{}_{}_{}_seed{}",
+            cfg.env.task, cfg.env.obs, cfg.preset, cfg.seed
+        );
         let mut p = PathBuf::from("runs").join(&base);
         let mut k = 2;
         while p.exists() {
