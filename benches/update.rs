@@ -24,7 +24,7 @@ use criterion::{Criterion, Throughput, criterion_group};
 use ddpg_pixels::agent::flops::update_flops;
 use ddpg_pixels::agent::noise::AgentRng;
 use ddpg_pixels::agent::optim::Adam;
-use ddpg_pixels::agent::{Agent, AgentConfig, Obs, ObsRef, ObsSpec, Precision};
+use ddpg_pixels::agent::{Agent, AgentConfig, Obs, ObsRef, ObsSpec, Precision, Preset};
 use ddpg_pixels::replay::Batch;
 use tch::{Device, Kind, Tensor};
 
@@ -36,7 +36,7 @@ const PIXELS: ObsSpec = ObsSpec::Pixels {
 const STATE: ObsSpec = ObsSpec::State { dim: 5 };
 
 fn peer_cfg(pixels: bool) -> AgentConfig {
-    let mut c = AgentConfig::preset("default", pixels).unwrap();
+    let mut c = AgentConfig::preset(Preset::Default, pixels);
     c.actor_lr = 1e-4;
     c.critic_lr = 1e-3;
     c.twin_critics = false;
@@ -154,10 +154,10 @@ fn updates(c: &mut Criterion) {
         STATE,
         64,
     );
-    let dp = AgentConfig::preset("default", true).unwrap();
+    let dp = AgentConfig::preset(Preset::Default, true);
     bench_update(c, "default_pixel", &dp, PIXELS, 64);
     bench_update(c, "default_pixel", &dp, PIXELS, 128);
-    let ds = AgentConfig::preset("default", false).unwrap();
+    let ds = AgentConfig::preset(Preset::Default, false);
     bench_update(c, "default_state", &ds, STATE, 64);
 }
 
@@ -221,7 +221,7 @@ fn acting(c: &mut Criterion) {
     for threads in [1, 2] {
         tch::set_num_threads(threads);
         let mut rng = AgentRng::new(2);
-        let cfg = AgentConfig::preset("default", true).unwrap();
+        let cfg = AgentConfig::preset(Preset::Default, true);
         let mut agent = Agent::new(&cfg, PIXELS, 1, Device::Cpu, 0).unwrap();
         let obs: Vec<u8> = (0..PIXELS.numel()).map(|_| rng.below(256) as u8).collect();
         let mut g = c.benchmark_group("act");
@@ -229,7 +229,7 @@ fn acting(c: &mut Criterion) {
         g.bench_function(format!("pixel_b1_t{threads}"), |bch| {
             bch.iter(|| black_box(agent.act(ObsRef::Pixels(&obs), true, 0).unwrap()))
         });
-        let cfg = AgentConfig::preset("default", false).unwrap();
+        let cfg = AgentConfig::preset(Preset::Default, false);
         let mut agent = Agent::new(&cfg, STATE, 1, Device::Cpu, 0).unwrap();
         let s = [0.1f32, -0.2, 0.3, 0.0, 1.0];
         g.bench_function(format!("state_b1_t{threads}"), |bch| {

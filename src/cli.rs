@@ -4,12 +4,12 @@ use std::fmt::Display;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
 
-use crate::agent::{Agent, AgentError, Precision, parse_device};
+use crate::agent::{Agent, AgentError, Precision, Preset, parse_device};
 use crate::env::{Env, EnvConfig, EnvError, ObsMode};
 use crate::render::{GlChoice, RenderError};
 use crate::report::compare::{self, CompareError, Comparison};
 use crate::report::video::Video;
-use crate::train::rundir::read_config_file;
+use crate::train::rundir::{Checkpoint, read_config_file};
 use crate::train::{
     Outcome, RunOptions, TrainConfig, TrainError, Trainer, run_episodes, stats_row,
 };
@@ -101,8 +101,8 @@ pub struct TrainArgs {
     #[arg(long, default_value = "pixels")]
     pub obs: ObsMode,
     /// Hyperparameter preset: default (tuned for fast CPU learning) or paper (Lillicrap et al. 2016).
-    #[arg(long, default_value = "default")]
-    pub preset: String,
+    #[arg(long, default_value = "default", value_parser = parse_value::<Preset>)]
+    pub preset: Preset,
     /// Environment (physics) steps to train for, whatever the action repeat [preset: 100000].
     #[arg(long)]
     pub steps: Option<u64>,
@@ -146,6 +146,12 @@ pub struct TrainArgs {
     pub command: String,
 }
 
+/// A flag's value through its type's `FromStr`, so that a wrong value gets the type's own
+/// message (e.g. the known presets).
+fn parse_value<T: std::str::FromStr<Err = String>>(s: &str) -> Result<T, String> {
+    s.parse()
+}
+
 /// `--precision` values, as `agent.precision` takes them.
 fn parse_precision(s: &str) -> Result<Precision, String> {
     match s {
@@ -165,7 +171,7 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
         )
     })?;
     crate::env::make_task(task).map_err(input)?;
-    let mut cfg = TrainConfig::preset(&a.preset, task, a.obs).map_err(CliError::Input)?;
+    let mut cfg = TrainConfig::preset(a.preset, task, a.obs);
     if a.smoke {
         cfg.apply_smoke();
     }
@@ -283,7 +289,7 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
 }
 
 /// Find the run directory and checkpoint file of a `RUN_DIR|CHECKPOINT` argument.
-pub fn locate_checkpoint(arg: &Path, which: &str) -> Result<(PathBuf, PathBuf), CliError> {
+pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, PathBuf), CliError> {
     if arg.is_dir() {
         if !arg.join("config.toml").is_file() {
             return Err(CliError::Input(format!(
@@ -291,19 +297,12 @@ pub fn locate_checkpoint(arg: &Path, which: &str) -> Result<(PathBuf, PathBuf), 
                 arg.display()
             )));
         }
-        if which != "best" && which != "latest" {
-            return Err(CliError::Input(format!(
-                "--checkpoint must be best or latest, not '{which}'"
-            )));
-        }
-        let ck = [
-            arg.join("checkpoints").join(which),
-            arg.join("checkpoints").join("latest"),
-        ]
-        .into_iter()
-        .map(|d| d.join("agent.ckpt"))
-        .find(|p| p.is_file())
-        .ok_or_else(|| CliError::Input(format!("{} has no checkpoint", arg.display())))?;
+        let ck = [which, Checkpoint::Latest]
+            .map(|c| arg.join("checkpoints").join(c.name()))
+            .into_iter()
+            .map(|d| d.join("agent.ckpt"))
+            .find(|p| p.is_file())
+            .ok_or_else(|| CliError::Input(format!("{} has no checkpoint", arg.display())))?;
         return Ok((arg.to_path_buf(), ck));
     }
     if arg.is_file() {
@@ -351,8 +350,8 @@ pub struct EvalArgs {
     #[arg(long)]
     pub video: bool,
     /// Which checkpoint of a run directory: best or latest.
-    #[arg(long, default_value = "best")]
-    pub checkpoint: String,
+    #[arg(long, default_value = "best", value_parser = parse_value::<Checkpoint>)]
+    pub checkpoint: Checkpoint,
     /// Run held-out episodes seeded from S (the same S, the same episodes), apart from the
     /// training episodes and the training-time evaluation seeds; without it, the
     /// training-time evaluation's seeds.
@@ -393,7 +392,7 @@ pub fn eval(o: &EvalArgs) -> Result<(), CliError> {
     if o.episodes == 0 {
         return Err(CliError::Input("--episodes must be at least 1".into()));
     }
-    let (run, ck) = locate_checkpoint(&o.run, &o.checkpoint)?;
+    let (run, ck) = locate_checkpoint(&o.run, o.checkpoint)?;
     let cfg = read_config_file(&run.join("config.toml"))?;
     let mut env = Env::new(cfg.env.clone())?;
     let mut agent = load_agent(&run, &ck, &cfg, &env)?;
@@ -519,7 +518,7 @@ pub fn record(r: &RecordArgs) -> Result<(), CliError> {
         })?;
         (env, None)
     } else {
-        let (run, ck) = locate_checkpoint(Path::new(policy), "best")?;
+        let (run, ck) = locate_checkpoint(Path::new(policy), Checkpoint::Best)?;
         let mut cfg = read_config_file(&run.join("config.toml"))?;
         if cfg.env.task != task {
             return Err(CliError::Input(format!(

@@ -65,7 +65,7 @@ use toml::Value;
 
 use crate::cli::CliError;
 use crate::env::{ObsMode, make_task, task_names};
-use crate::train::config::TRAIN_PRESETS;
+use crate::train::config::Preset;
 use crate::train::{RunDir, TrainConfig};
 
 /// The top-level keys of a spec file.
@@ -134,7 +134,7 @@ pub struct SweepSpec {
     /// Observation modes, in file order.
     pub obs: Vec<ObsMode>,
     /// The train preset every run starts from.
-    pub preset: String,
+    pub preset: Preset,
     /// Env steps per run; `None` keeps the preset's (and a resumed run's own).
     pub steps: Option<u64>,
     /// The output root; each run's directory is `out/NAME`.
@@ -432,14 +432,8 @@ pub fn parse_spec(text: &str, base_dir: &Path) -> Result<SweepSpec, SweepError> 
     let seeds = parse_seeds(&t)?;
     let obs = parse_obs(&t)?;
     let preset = match t.get("preset") {
-        None => "default".to_string(),
-        Some(Value::String(s)) if TRAIN_PRESETS.contains(&s.as_str()) => s.clone(),
-        Some(Value::String(s)) => {
-            return Err(input(format!(
-                "'preset': unknown preset '{s}'; known presets: {}",
-                TRAIN_PRESETS.join(", ")
-            )));
-        }
+        None => Preset::Default,
+        Some(Value::String(s)) => s.parse().map_err(|e| input(format!("'preset': {e}")))?,
         Some(v) => return Err(wrong_type("preset", "a string", v)),
     };
     let steps = positive(&t, "steps")?;
@@ -790,8 +784,7 @@ pub fn expand(spec: &SweepSpec) -> Result<Vec<RunSpec>, SweepError> {
     for task in &spec.tasks {
         make_task(task).map_err(|e| input(format!("tasks: {e}")))?;
         for &obs in &spec.obs {
-            let base = TrainConfig::preset(&spec.preset, task, obs)
-                .map_err(|e| input(format!("preset: {e}")))?;
+            let base = TrainConfig::preset(spec.preset, task, obs);
             let fixed = base
                 .with_sets(&spec.set)
                 .map_err(|e| input(format!("set: {e}")))?;
@@ -828,7 +821,7 @@ pub fn train_args(run: &RunSpec, spec: &SweepSpec, threads: usize) -> Vec<String
         "--obs".into(),
         obs_name(run.obs).into(),
         "--preset".into(),
-        spec.preset.clone(),
+        spec.preset.to_string(),
         "--seed".into(),
         run.seed.to_string(),
     ];
@@ -1375,7 +1368,7 @@ out = "runs/sweep"
 "#,
         );
         assert_eq!(spec.out, PathBuf::from("/sweeps/runs/sweep"));
-        assert_eq!(spec.preset, "default");
+        assert_eq!(spec.preset, Preset::Default);
         let runs = expand(&spec).unwrap();
         assert_eq!(runs.len(), 16);
         let names: Vec<&str> = runs.iter().map(|r| r.name.as_str()).collect();
@@ -1443,8 +1436,7 @@ updates_per_step = [1, 2]
         assert_eq!(sets[0], "agent.n_step=3");
         assert!(sets[1].starts_with("agent.hidden=["), "{sets:?}");
         assert_eq!(sets[2], "updates_per_step=1");
-        let cfg = TrainConfig::preset("default", "cartpole_swingup", ObsMode::Pixels)
-            .unwrap()
+        let cfg = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::Pixels)
             .with_sets(sets)
             .unwrap();
         assert_eq!(cfg.agent.hidden, [512, 512]);

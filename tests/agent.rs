@@ -2,7 +2,8 @@
 
 use ddpg_pixels::agent::noise::AgentRng;
 use ddpg_pixels::agent::{
-    Agent, AgentConfig, AgentError, Obs, ObsRef, ObsSpec, Precision, UpdateParts, policy_file,
+    Agent, AgentConfig, AgentError, Obs, ObsRef, ObsSpec, Precision, Preset, UpdateParts,
+    policy_file,
 };
 use ddpg_pixels::replay::Batch;
 use tch::{Device, Kind, Tensor};
@@ -43,7 +44,7 @@ fn random_batch(rng: &mut AgentRng, obs: ObsSpec, a: usize, n: usize) -> Batch {
 }
 
 fn small_pixel_cfg() -> AgentConfig {
-    let mut c = AgentConfig::preset("default", true).unwrap();
+    let mut c = AgentConfig::preset(Preset::Default, true);
     c.hidden = vec![32, 32];
     c.trunk_dim = 16;
     c.conv_filters = 8;
@@ -217,10 +218,10 @@ fn gradient_routing_pixels_separate_encoders_batch_norm() {
 #[test]
 fn gradient_routing_state() {
     threads();
-    let mut c = AgentConfig::preset("paper", false).unwrap();
+    let mut c = AgentConfig::preset(Preset::Paper, false);
     c.hidden = vec![16, 16];
     check_routing(&c, ObsSpec::State { dim: 5 });
-    let c = AgentConfig::preset("default", false).unwrap();
+    let c = AgentConfig::preset(Preset::Default, false);
     check_routing(&c, ObsSpec::State { dim: 5 });
 }
 
@@ -247,7 +248,7 @@ fn dense(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
 #[test]
 fn td_target_by_hand() {
     threads();
-    let mut c = AgentConfig::preset("default", false).unwrap();
+    let mut c = AgentConfig::preset(Preset::Default, false);
     c.hidden = vec![8, 6];
     c.critic_action_layer = 1;
     c.twin_critics = true;
@@ -321,7 +322,7 @@ fn state_agent_learns_point_mass_bf16() {
 
 fn point_mass(precision: Precision) {
     threads();
-    let mut c = AgentConfig::preset("default", false).unwrap();
+    let mut c = AgentConfig::preset(Preset::Default, false);
     c.precision = precision;
     c.hidden = vec![64, 64];
     c.actor_lr = 1e-3;
@@ -588,11 +589,11 @@ fn checkpoint_roundtrip_is_bit_identical() {
     let mut drq = small_pixel_cfg();
     drq.actor_trunk = true;
     roundtrip(&drq, px(9, 20, 20));
-    let mut paper = AgentConfig::preset("paper", true).unwrap();
+    let mut paper = AgentConfig::preset(Preset::Paper, true);
     paper.hidden = vec![16, 16];
     roundtrip(&paper, px(9, 16, 16));
     roundtrip(
-        &AgentConfig::preset("paper", false).unwrap(),
+        &AgentConfig::preset(Preset::Paper, false),
         ObsSpec::State { dim: 5 },
     );
 }
@@ -635,7 +636,7 @@ fn bad_checkpoints_are_errors() {
     other.save(&op).unwrap();
     check(&mut a, &op, "other architecture");
     let state = Agent::new(
-        &AgentConfig::preset("default", false).unwrap(),
+        &AgentConfig::preset(Preset::Default, false),
         ObsSpec::State { dim: 5 },
         2,
         Device::Cpu,
@@ -662,7 +663,7 @@ fn same_seed_same_first_100_updates() {
     for (cfg, obs) in [
         (small_pixel_cfg(), px(9, 16, 16)),
         (
-            AgentConfig::preset("default", false).unwrap(),
+            AgentConfig::preset(Preset::Default, false),
             ObsSpec::State { dim: 5 },
         ),
     ] {
@@ -724,7 +725,7 @@ fn bad_inputs_are_errors_not_panics() {
     assert!(Agent::new(&small_pixel_cfg(), obs, 0, Device::Cpu, 1).is_err());
     // Actions are always clamped.
     let mut s = Agent::new(
-        &AgentConfig::preset("default", false).unwrap(),
+        &AgentConfig::preset(Preset::Default, false),
         ObsSpec::State { dim: 5 },
         3,
         Device::Cpu,
@@ -798,7 +799,7 @@ fn pre_tanh_penalty_keeps_the_actor_out_of_saturation() {
     threads();
     let obs = ObsSpec::State { dim: 5 };
     let run = |l2: f64| -> f32 {
-        let mut c = AgentConfig::preset("default", false).unwrap();
+        let mut c = AgentConfig::preset(Preset::Default, false);
         c.hidden = vec![32, 32];
         c.actor_pre_tanh_l2 = l2;
         c.actor_lr = 1e-2;
@@ -838,7 +839,7 @@ fn policy_weights_copy_acts_exactly_like_the_source() {
         (small_pixel_cfg(), px(9, 24, 24)),
         (
             {
-                let mut c = AgentConfig::preset("paper", false).unwrap();
+                let mut c = AgentConfig::preset(Preset::Paper, false);
                 c.hidden = vec![16, 16];
                 c
             },
@@ -880,13 +881,13 @@ fn policy_weights_copy_acts_exactly_like_the_source() {
 
 /// The configurations of the format-1 fixtures (as in tests/fixtures/generate_v1.rs).
 fn v1_fixture_cfgs() -> Vec<(&'static str, AgentConfig)> {
-    let mut d = AgentConfig::preset("default", true).unwrap();
+    let mut d = AgentConfig::preset(Preset::Default, true);
     d.hidden = vec![16, 16];
     d.trunk_dim = 8;
     d.conv_filters = 4;
     d.actor_trunk = true;
     d.precision = Precision::Fp32;
-    let mut p = AgentConfig::preset("paper", true).unwrap();
+    let mut p = AgentConfig::preset(Preset::Paper, true);
     p.hidden = vec![16, 16];
     p.conv_filters = 4;
     p.critic_action_layer = 0;
@@ -1160,7 +1161,7 @@ fn bf16_small_td_error_at_large_q_moves_the_output_bias() {
 fn td_target_through_replay_with_smoothing_by_hand() {
     use ddpg_pixels::replay::{ReplayBuffer, ReplayConfig};
     threads();
-    let mut c = AgentConfig::preset("default", false).unwrap();
+    let mut c = AgentConfig::preset(Preset::Default, false);
     c.hidden = vec![8, 6];
     c.precision = Precision::Fp32;
     assert!(c.twin_critics && c.target_noise > 0.0 && c.target_noise_follows_schedule);

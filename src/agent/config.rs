@@ -268,11 +268,52 @@ impl Default for AgentConfig {
     }
 }
 
-const PRESETS: &[&str] = &["default", "paper"];
+/// A named set of hyperparameters (`--preset`, `preset` in config.toml and sweep specs): the
+/// agent's ([`AgentConfig::preset`]) and the training run's around it
+/// (`TrainConfig::preset`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
+pub enum Preset {
+    /// Tuned for fast CPU learning.
+    #[default]
+    Default,
+    /// Lillicrap et al. 2016.
+    Paper,
+}
 
-/// Names accepted by [`AgentConfig::preset`].
-pub fn preset_names() -> &'static [&'static str] {
-    PRESETS
+impl Preset {
+    /// Every preset, in the order they are listed.
+    pub const ALL: [Preset; 2] = [Preset::Default, Preset::Paper];
+
+    /// The name as the command line and config files spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Default => "default",
+            Preset::Paper => "paper",
+        }
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Preset::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let known: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
+                format!("unknown preset '{s}'; known presets: {}", known.join(", "))
+            })
+    }
 }
 
 impl AgentConfig {
@@ -296,14 +337,10 @@ impl AgentConfig {
     /// batch 64 (pixels; affordable on a CPU) / 256 (state), reward scale 0.1 / 1, no weight decay, no batch norm, 1000
     /// warm-up steps, replay 1e6 (pixels 1e5), precision `auto` (bf16 where the hardware has it),
     /// channels-last convs.
-    pub fn preset(name: &str, pixels: bool) -> Result<AgentConfig, AgentError> {
-        match name {
-            "default" => Ok(Self::default_preset(pixels)),
-            "paper" => Ok(Self::paper_preset(pixels)),
-            other => Err(AgentError::Config(format!(
-                "unknown agent preset {other:?}; known: {}",
-                PRESETS.join(", ")
-            ))),
+    pub fn preset(preset: Preset, pixels: bool) -> AgentConfig {
+        match preset {
+            Preset::Default => Self::default_preset(pixels),
+            Preset::Paper => Self::paper_preset(pixels),
         }
     }
 

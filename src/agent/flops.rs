@@ -110,10 +110,11 @@ pub fn update_flops(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize, batch: u
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::agent::Preset;
 
     #[test]
     fn counts_a_small_network_by_hand() {
-        let mut c = AgentConfig::preset("default", true).unwrap();
+        let mut c = AgentConfig::preset(Preset::Default, true);
         c.conv_strides = vec![2, 1];
         c.conv_filters = 4;
         c.conv_kernel = 3;
@@ -155,7 +156,7 @@ mod tests {
     #[test]
     fn the_default_pixel_update_is_about_ten_gflop_at_batch_64() {
         // 3 convs on 9x64x64: 31*31*32*81 + 29*29*32*288 + 27*27*32*288 multiply-adds.
-        let c = AgentConfig::preset("default", true).unwrap();
+        let c = AgentConfig::preset(Preset::Default, true);
         let obs = ObsSpec::Pixels {
             channels: 9,
             height: 64,
@@ -171,7 +172,7 @@ mod tests {
 
     #[test]
     fn state_agents_have_no_encoder_work() {
-        let c = AgentConfig::preset("default", false).unwrap();
+        let c = AgentConfig::preset(Preset::Default, false);
         let m = macs(&c, ObsSpec::State { dim: 5 }, 1);
         assert_eq!((m.encoder, m.first_conv), (0.0, 0.0));
         // 5 -> 400 -> (400 + 1) -> 300 -> 1

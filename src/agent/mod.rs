@@ -30,7 +30,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
-pub use config::{AgentConfig, Exploration, PixelRange, Precision, preset_names};
+pub use config::{AgentConfig, Exploration, PixelRange, Precision, Preset};
 use networks::{Critic, Encoder, Mlp};
 use noise::{AgentRng, OuNoise, linear_schedule};
 use optim::Adam;
@@ -1037,17 +1037,19 @@ mod tests {
 
     #[test]
     fn presets_exist_serialise_and_reject_unknown_keys() {
-        for &name in preset_names() {
+        for preset in Preset::ALL {
             for pixels in [true, false] {
-                let c = AgentConfig::preset(name, pixels).unwrap();
+                let c = AgentConfig::preset(preset, pixels);
                 c.validate().unwrap();
                 let text = toml::to_string(&c).unwrap();
                 let back: AgentConfig = toml::from_str(&text).unwrap();
                 assert_eq!(back, c);
             }
         }
-        assert!(AgentConfig::preset("nope", true).is_err());
-        let paper = AgentConfig::preset("paper", true).unwrap();
+        assert_eq!("paper".parse::<Preset>(), Ok(Preset::Paper));
+        let e = "nope".parse::<Preset>().unwrap_err();
+        assert_eq!(e, "unknown preset 'nope'; known presets: default, paper");
+        let paper = AgentConfig::preset(Preset::Paper, true);
         assert_eq!(
             (paper.actor_lr, paper.critic_lr, paper.tau),
             (1e-4, 1e-3, 1e-3)
@@ -1056,7 +1058,7 @@ mod tests {
             (paper.batch_size, paper.reward_scale, paper.final_layer_init),
             (16, 0.1, 3e-4)
         );
-        let s = AgentConfig::preset("paper", false).unwrap();
+        let s = AgentConfig::preset(Preset::Paper, false);
         assert_eq!(
             (s.batch_size, s.reward_scale, s.hidden.clone()),
             (64, 1.0, vec![400, 300])

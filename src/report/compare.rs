@@ -275,9 +275,7 @@ pub fn value_at(group: &Group, step: u64) -> Option<stats::Summary> {
 /// never averaged with the preset's.
 pub fn group_label(cfg: &TrainConfig) -> String {
     let base = format!("{} / {}", cfg.env.obs, cfg.preset);
-    let Ok(preset) = TrainConfig::preset(&cfg.preset, &cfg.env.task, cfg.env.obs) else {
-        return base;
-    };
+    let preset = TrainConfig::preset(cfg.preset, &cfg.env.task, cfg.env.obs);
     // The loop's own setting that changes what is learned (the rest of the top level, seeds,
     // lengths, threads, logging and checkpoint intervals, does not).
     let mut changed = Vec::new();
@@ -406,10 +404,11 @@ mod tests {
     use super::*;
     use crate::env::ObsMode;
     use crate::render::GlChoice;
+    use crate::train::config::Preset;
 
     #[test]
     fn group_labels_name_what_differs_from_the_preset() {
-        let mut c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::Pixels).unwrap();
+        let mut c = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::Pixels);
         assert_eq!(group_label(&c), "pixels / default");
         // Seeds, lengths and threads do not change the group; nor does the GL back end.
         c.seed = 7;
@@ -429,7 +428,7 @@ mod tests {
         assert!(group_label(&c).starts_with("pixels / default (updates_per_step=1, agent."));
         c.actor_thread = true;
         assert!(group_label(&c).contains("updates_per_step=1, actor_thread=true, agent."));
-        let s = TrainConfig::preset("paper", "cartpole_swingup", ObsMode::State).unwrap();
+        let s = TrainConfig::preset(Preset::Paper, "cartpole_swingup", ObsMode::State);
         assert_eq!(group_label(&s), "state / paper");
     }
 
@@ -438,7 +437,7 @@ mod tests {
     fn fake_run(root: &Path, name: &str, obs: ObsMode, seed: u64, evals: &[(u64, f64)]) -> PathBuf {
         let d = root.join(name);
         std::fs::create_dir_all(&d).unwrap();
-        let mut c = TrainConfig::preset("default", "cartpole_swingup", obs).unwrap();
+        let mut c = TrainConfig::preset(Preset::Default, "cartpole_swingup", obs);
         c.seed = seed;
         std::fs::write(
             d.join("config.toml"),

@@ -4,17 +4,15 @@
 use serde::{Deserialize, Serialize};
 
 use crate::agent::AgentConfig;
+pub use crate::agent::Preset;
 use crate::env::{EnvConfig, ObsMode};
-
-/// Names of the train presets (`--preset`).
-pub const TRAIN_PRESETS: &[&str] = &["default", "paper"];
 
 /// A training run's full configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
     /// The preset this config started from.
-    pub preset: String,
+    pub preset: Preset,
     /// Seed of everything random: networks, exploration, replay sampling, episode starts.
     pub seed: u64,
     /// Environment (physics) steps to train for, the unit papers report, whatever the action repeat.
@@ -58,25 +56,19 @@ fn one() -> u64 {
 
 impl TrainConfig {
     /// A preset for a task and observation mode.
-    pub fn preset(name: &str, task: &str, obs: ObsMode) -> Result<TrainConfig, String> {
-        if !TRAIN_PRESETS.contains(&name) {
-            return Err(format!(
-                "unknown preset '{name}'; known presets: {}",
-                TRAIN_PRESETS.join(", ")
-            ));
-        }
+    pub fn preset(preset: Preset, task: &str, obs: ObsMode) -> TrainConfig {
         let pixels = obs == ObsMode::Pixels;
-        let agent = AgentConfig::preset(name, pixels).map_err(|e| e.to_string())?;
+        let agent = AgentConfig::preset(preset, pixels);
         let base_env = EnvConfig {
             task: task.to_string(),
             obs,
             ..EnvConfig::default()
         };
-        let (env, steps) = match name {
+        let (env, steps) = match preset {
             // The task's own action repeat: on cartpole 8 from pixels (DrQ and PlaNet), so a
             // 100k-step run needs 12.5k agent steps; state updates are ~10x cheaper, so the
             // state agent takes repeat 2 there (DrQ-v2's choice). Other tasks: the literature's.
-            "default" => (
+            Preset::Default => (
                 EnvConfig {
                     action_repeat: crate::env::make_task(task)
                         .map(|t| t.default_action_repeat(pixels))
@@ -87,7 +79,7 @@ impl TrainConfig {
                 100_000,
             ),
             // The DDPG paper: action repeat 3 with a render at every repeat.
-            "paper" => (
+            Preset::Paper => (
                 EnvConfig {
                     action_repeat: 3,
                     frame_stack: 3,
@@ -96,22 +88,20 @@ impl TrainConfig {
                 },
                 100_000,
             ),
-            other => {
-                return Err(format!(
-                    "unknown preset '{other}'; known presets: {}",
-                    TRAIN_PRESETS.join(", ")
-                ));
-            }
         };
-        Ok(TrainConfig {
-            preset: name.to_string(),
+        TrainConfig {
+            preset,
             seed: 1,
             steps,
             device: "auto".into(),
             threads: 0,
             // Pixels, default: two updates per agent step (25k updates in 100k env steps at
             // repeat 8), for about 1.8x the wall-clock of one (docs/results.md has the runs).
-            updates_per_step: if pixels && name == "default" { 2 } else { 1 },
+            updates_per_step: if pixels && preset == Preset::Default {
+                2
+            } else {
+                1
+            },
             actor_thread: false,
             actor_sync_every: 1,
             eval_every: 10_000,
@@ -123,7 +113,7 @@ impl TrainConfig {
             log_every: 5_000,
             env,
             agent,
-        })
+        }
     }
 
     /// The smoke-run settings: a real but tiny run (CI, about a minute on 2 cores).
@@ -291,9 +281,9 @@ mod tests {
 
     #[test]
     fn presets_resolve_and_sets_apply() {
-        let c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::Pixels).unwrap();
+        let c = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::Pixels);
         assert_eq!((c.env.action_repeat, c.updates_per_step), (8, 2));
-        let s = TrainConfig::preset("default", "cartpole_swingup", ObsMode::State).unwrap();
+        let s = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::State);
         assert_eq!((s.env.action_repeat, s.updates_per_step), (2, 1));
         let c2 = c
             .with_sets(&[
@@ -311,19 +301,25 @@ mod tests {
         assert!(e.contains("expected an integer"), "{e}");
         let e = c.with_sets(&["env.gl=vulkan".into()]).unwrap_err();
         assert!(e.contains("vulkan") || e.contains("variant"), "{e}");
-        let p = TrainConfig::preset("paper", "cartpole_swingup", ObsMode::Pixels).unwrap();
+        let p = TrainConfig::preset(Preset::Paper, "cartpole_swingup", ObsMode::Pixels);
         assert!(p.env.render_every_repeat && p.env.action_repeat == 3 && p.agent.batch_size == 16);
         assert_eq!(p.updates_per_step, 1);
         assert!(
-            TrainConfig::preset("fast", "cartpole_swingup", ObsMode::Pixels)
+            "fast"
+                .parse::<Preset>()
                 .unwrap_err()
                 .contains("default, paper")
         );
+        // config.toml spells the preset in lowercase.
+        let text = toml::to_string(&c).unwrap();
+        assert!(text.contains("preset = \"default\""), "{text}");
+        let back: TrainConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back.preset, Preset::Default);
     }
 
     #[test]
     fn file_merge_round_trips() {
-        let c = TrainConfig::preset("default", "cartpole_swingup", ObsMode::State).unwrap();
+        let c = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::State);
         let text = toml::to_string(&c).unwrap();
         assert_eq!(c.merge_file(&text).unwrap(), c);
         let m = c.merge_file("steps = 7\n[agent]\ntau = 0.5\n").unwrap();

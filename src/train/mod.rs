@@ -25,7 +25,7 @@ use crate::report::plot::{Curve, learning_curves};
 use crate::report::video::Video;
 use crate::report::{EvalRow, MetricsWriter, TrainRow, metrics};
 pub use config::TrainConfig;
-pub use rundir::{EpisodeLosses, LoopState, Meta, RunDir, Timers};
+pub use rundir::{Checkpoint, EpisodeLosses, LoopState, Meta, RunDir, Timers};
 
 /// Errors of a training run. [`TrainError::Input`] is the user's to fix (exit code 2).
 #[derive(Debug, thiserror::Error)]
@@ -740,7 +740,7 @@ impl Trainer {
     fn save_best(&self) -> Result<(), TrainError> {
         let st = &self.st;
         let info = self.env_info();
-        self.dir.save_checkpoint("best", |d| {
+        self.dir.save_checkpoint(Checkpoint::Best.name(), |d| {
             self.agent.save(&d.join("agent.ckpt"))?;
             self.agent
                 .save_policy_safetensors(&d.join("policy.safetensors"), Some(&info))?;
@@ -763,7 +763,7 @@ impl Trainer {
         let save_replay = self.cfg.save_replay;
         let info = self.env_info();
         let (agent, replay, rng) = (&self.agent, &self.replay, &self.rng);
-        let path = self.dir.save_checkpoint("latest", |d| {
+        let path = self.dir.save_checkpoint(Checkpoint::Latest.name(), |d| {
             agent.save(&d.join("agent.ckpt"))?;
             agent.save_policy_safetensors(&d.join("policy.safetensors"), Some(&info))?;
             if save_replay {

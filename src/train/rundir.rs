@@ -217,7 +217,8 @@ impl RunDir {
     /// Directory of the latest checkpoint (falls back to the previous one if a swap was cut).
     pub fn latest(&self) -> Option<PathBuf> {
         let c = self.path.join("checkpoints");
-        [c.join("latest"), c.join(".latest.old")]
+        let name = Checkpoint::Latest.name();
+        [c.join(name), c.join(format!(".{name}.old"))]
             .into_iter()
             .find(|p| p.join("trainer.json").is_file())
     }
@@ -277,4 +278,41 @@ pub fn peak_rss_bytes() -> Option<u64> {
     let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb * 1024)
+}
+
+/// Which checkpoint of a run (`checkpoints/best` or `checkpoints/latest`; `--checkpoint`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[value(rename_all = "lowercase")]
+pub enum Checkpoint {
+    /// The one of the best evaluation so far.
+    #[default]
+    Best,
+    /// The newest.
+    Latest,
+}
+
+impl Checkpoint {
+    /// Its directory's name under `checkpoints/`, as `--checkpoint` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Checkpoint::Best => "best",
+            Checkpoint::Latest => "latest",
+        }
+    }
+}
+
+impl std::fmt::Display for Checkpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Checkpoint {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        [Checkpoint::Best, Checkpoint::Latest]
+            .into_iter()
+            .find(|c| c.name() == s)
+            .ok_or_else(|| format!("must be best or latest, not '{s}'"))
+    }
 }
