@@ -16,6 +16,7 @@
 //! [`params`]); Adam ([`optim`]) and the soft updates are single passes over those buffers,
 //! and their state is checkpointed bit-exactly ([`checkpoint`]).
 
+pub mod augment;
 pub mod checkpoint;
 pub mod config;
 pub mod flops;
@@ -30,6 +31,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
+pub use augment::random_shift_host;
 pub use config::{AgentConfig, Exploration, PixelRange, Precision, Preset};
 use networks::{Critic, Encoder, Mlp};
 use noise::{AgentRng, OuNoise, linear_schedule};
@@ -115,6 +117,17 @@ struct Prepared {
     target_noise: Option<Tensor>,
 }
 
+/// What a critic step leaves for the rest of the update.
+struct CriticStep {
+    /// The critic loss (summed over twin heads), detached.
+    loss: Tensor,
+    /// Mean of the first head's Q(s, a).
+    q_mean: Tensor,
+    /// The critic encoder's (conv output, features) of the observations, detached, which the
+    /// actor step reuses.
+    features: (Tensor, Tensor),
+}
+
 /// Online network, its soft-updated target and its optimiser.
 pub struct Group {
     /// Trained parameters.
@@ -158,20 +171,7 @@ impl Group {
 /// asking for CUDA where there is none is an error.
 pub fn parse_device(s: &str) -> Result<Device, AgentError> {
     let s = s.trim().to_ascii_lowercase();
-    let cuda = |i: usize| {
-        if tch::Cuda::is_available() && i < tch::Cuda::device_count() as usize {
-            Ok(Device::Cuda(i))
-        } else {
-            Err(AgentError::Device(format!(
-                "cuda:{i} requested but libtorch sees {} CUDA device(s) (CPU-only libtorch or no GPU); use --device cpu or auto",
-                if tch::Cuda::is_available() {
-                    tch::Cuda::device_count()
-                } else {
-                    0
-                }
-            )))
-        }
-    };
+    let cuda = |i: usize| check_device(Device::Cuda(i));
     match s.as_str() {
         "auto" => Ok(Device::cuda_if_available()),
         "cpu" => Ok(Device::Cpu),
@@ -182,6 +182,25 @@ pub fn parse_device(s: &str) -> Result<Device, AgentError> {
                 "unknown device {s:?}; use auto, cpu, cuda or cuda:N"
             ))),
         },
+    }
+}
+
+/// `device` when libtorch can use it: the CPU, or a CUDA device it sees.
+pub fn check_device(device: Device) -> Result<Device, AgentError> {
+    match device {
+        Device::Cuda(i)
+            if !(tch::Cuda::is_available() && i < tch::Cuda::device_count() as usize) =>
+        {
+            Err(AgentError::Device(format!(
+                "cuda:{i} requested but libtorch sees {} CUDA device(s) (CPU-only libtorch or no GPU); use --device cpu or auto",
+                if tch::Cuda::is_available() {
+                    tch::Cuda::device_count()
+                } else {
+                    0
+                }
+            )))
+        }
+        d => Ok(d),
     }
 }
 
@@ -227,44 +246,6 @@ fn host_tensor_u8(data: &[u8], shape: &[i64], device: Device) -> Tensor {
     }
 }
 
-/// Random shift (DrQ) on the host: replicate-pad each image of `src` (n, c, h, w) by `pad`
-/// and crop back at offsets `shifts[i] = (sy, sx)` in [0, 2 pad]. Replicate padding is index
-/// clamping, so this is one pass of row copies, no padded intermediate. (A device-side
-/// `index` gather measured 16 ms at batch 64 on one thread; this takes about 1 ms.)
-pub fn random_shift_host(
-    src: &[u8],
-    dims: [usize; 4],
-    shifts: &[(usize, usize)],
-    pad: usize,
-) -> Vec<u8> {
-    let [n, c, h, w] = dims;
-    let mut dst = vec![0u8; src.len()];
-    let clamp = |v: isize, hi: usize| v.clamp(0, hi as isize - 1) as usize;
-    for (i, &(sy, sx)) in shifts.iter().enumerate().take(n) {
-        let (dy, dx) = (sy as isize - pad as isize, sx as isize - pad as isize);
-        for ch in 0..c {
-            let img = (i * c + ch) * h * w;
-            for y in 0..h {
-                let sr = &src[img + clamp(y as isize + dy, h) * w..][..w];
-                let dr = &mut dst[img + y * w..][..w];
-                if dx.unsigned_abs() >= w {
-                    let v = if dx < 0 { sr[0] } else { sr[w - 1] };
-                    dr.fill(v);
-                } else if dx >= 0 {
-                    let d = dx as usize;
-                    dr[..w - d].copy_from_slice(&sr[d..]);
-                    dr[w - d..].fill(sr[w - 1]);
-                } else {
-                    let d = (-dx) as usize;
-                    dr[..d].fill(sr[0]);
-                    dr[d..].copy_from_slice(&sr[..w - d]);
-                }
-            }
-        }
-    }
-    dst
-}
-
 impl Agent {
     /// Builds the networks (weights from `seed`), their targets and optimisers on `device`.
     pub fn new(
@@ -288,11 +269,7 @@ impl Agent {
                 )));
             }
         }
-        if let Device::Cuda(i) = device
-            && (!tch::Cuda::is_available() || i >= tch::Cuda::device_count() as usize)
-        {
-            return Err(AgentError::Device(format!("cuda:{i} is not available")));
-        }
+        check_device(device)?;
         let mut rng = AgentRng::new(seed);
         // Only the pixel encoder's products run in bf16; a state agent is all fp32 heads.
         let ck = if obs.is_pixels() {
@@ -632,18 +609,13 @@ impl Agent {
                 Obs::Pixels(obs),
                 Obs::Pixels(next_obs),
             ) if self.cfg.augment => {
-                let hi = 2 * self.cfg.augment_pad as u64 + 1;
-                let sh: Vec<(usize, usize)> = (0..2 * n)
-                    .map(|_| (self.rng.below(hi) as usize, self.rng.below(hi) as usize))
-                    .collect();
-                let dims = [n, channels, height, width];
-                let shape = [b, channels as i64, height as i64, width as i64];
                 let pad = self.cfg.augment_pad;
-                let up = |src: &[u8], s: &[(usize, usize)]| {
-                    let v = random_shift_host(src, dims, s, pad);
-                    Tensor::from_slice(&v).view(shape).to_device(dev)
-                };
-                (up(obs, &sh[..n]), up(next_obs, &sh[n..]))
+                let sh = augment::draw_shifts(&mut self.rng, 2 * n, pad);
+                let dims = [n, channels, height, width];
+                (
+                    augment::random_shift_tensor(obs, dims, &sh[..n], pad, dev),
+                    augment::random_shift_tensor(next_obs, dims, &sh[n..], pad, dev),
+                )
             }
             _ => (
                 self.obs_tensor(batch.obs.view(), n)?,
@@ -816,74 +788,15 @@ impl Agent {
         fetch_stats: bool,
     ) -> Result<UpdateStats, AgentError> {
         let p = self.prepare(batch, step)?;
-        let mut closs = None;
-        let mut q_mean = None;
-        // Features of obs from the critic's encoder (conv output, trunk output), computed once
-        // and reused (detached) by the actor loss.
-        let mut feat = None;
-        if parts.critic {
-            let y = self.target_of(&p);
-            let (conv, f) = self.encoder.forward_both(&self.enc.online, &p.obs, true);
-            let qs = self.critic.all(&self.critic_g.online, &f, &p.action, true);
-            let mut loss = qs[0].mse_loss(&y, tch::Reduction::Mean);
-            for q in &qs[1..] {
-                loss += q.mse_loss(&y, tch::Reduction::Mean);
-            }
-            q_mean = Some(qs[0].detach().mean(Kind::Float));
-            let mut g = ParamSet::flat_grad_of(&loss, &[&self.enc.online, &self.critic_g.online])
-                .into_iter();
-            let (ge, gc) = (g.next().flatten(), g.next().flatten());
-            self.enc.step(ge);
-            self.critic_g.step(gc);
-            closs = Some(loss.detach());
-            feat = Some((conv.detach(), f.detach()));
-        }
+        let critic = parts.critic.then(|| self.critic_step(&p));
         self.updates += 1;
-
-        let mut aloss = None;
-        if parts.actor {
-            let (conv, fd) = match feat {
-                Some(f) => f,
-                None => tch::no_grad(|| self.encoder.forward_both(&self.enc.online, &p.obs, true)),
-            };
-            let fa = match &self.actor_enc {
-                Some(g) => self.encoder.forward(&g.online, &p.obs, true),
-                None => self.actor_input((conv, fd.shallow_clone())),
-            };
-            let pre = self
-                .actor
-                .forward_pre(&self.actor_g.online, &fa, None, true);
-            let mu = pre.tanh();
-            let q = self.critic.q1(&self.critic_g.online, &fd, &mu, true);
-            let mut loss = -q.mean(Kind::Float);
-            if self.cfg.actor_pre_tanh_l2 > 0.0 {
-                // Keeps the tanh out of deep saturation, where dQ/da * (1 - mu^2) vanishes but
-                // Adam's normalisation still steps the actor further out (SAC v1's 1e-3 mean
-                // regulariser on the pre-tanh mean).
-                loss += pre.square().mean(Kind::Float) * self.cfg.actor_pre_tanh_l2;
-            }
-            match &mut self.actor_enc {
-                Some(ae) => {
-                    let mut g = ParamSet::flat_grad_of(&loss, &[&ae.online, &self.actor_g.online])
-                        .into_iter();
-                    let (g1, g2) = (g.next().flatten(), g.next().flatten());
-                    ae.step(g1);
-                    self.actor_g.step(g2);
-                }
-                None => {
-                    let g = ParamSet::flat_grad_of(&loss, &[&self.actor_g.online])
-                        .pop()
-                        .flatten();
-                    self.actor_g.step(g);
-                }
-            }
-            aloss = Some(loss.detach());
-        }
+        let (closs, q_mean, feat) = match critic {
+            Some(c) => (Some(c.loss), Some(c.q_mean), Some(c.features)),
+            None => (None, None, None),
+        };
+        let aloss = parts.actor.then(|| self.actor_step(&p, feat));
         if parts.targets {
-            let tau = self.cfg.tau;
-            for (_, g) in self.groups_mut() {
-                g.soft_update(tau);
-            }
+            self.soft_update_targets();
         }
 
         if !fetch_stats {
@@ -904,6 +817,79 @@ impl Agent {
             actor_loss: next(have[1]),
             q_mean: next(have[2]),
         })
+    }
+
+    /// The critic's gradient step (critic and its encoder) on the TD target of `p`.
+    fn critic_step(&mut self, p: &Prepared) -> CriticStep {
+        let y = self.target_of(p);
+        let (conv, f) = self.encoder.forward_both(&self.enc.online, &p.obs, true);
+        let qs = self.critic.all(&self.critic_g.online, &f, &p.action, true);
+        let mut loss = qs[0].mse_loss(&y, tch::Reduction::Mean);
+        for q in &qs[1..] {
+            loss += q.mse_loss(&y, tch::Reduction::Mean);
+        }
+        let q_mean = qs[0].detach().mean(Kind::Float);
+        let mut g =
+            ParamSet::flat_grad_of(&loss, &[&self.enc.online, &self.critic_g.online]).into_iter();
+        let (ge, gc) = (g.next().flatten(), g.next().flatten());
+        self.enc.step(ge);
+        self.critic_g.step(gc);
+        CriticStep {
+            loss: loss.detach(),
+            q_mean,
+            features: (conv.detach(), f.detach()),
+        }
+    }
+
+    /// The actor's gradient step (actor, and its own encoder if separate) on `-Q(s, mu(s))`
+    /// plus the pre-tanh penalty. `features` are the critic encoder's (conv, features) of
+    /// `p.obs` when the critic step computed them this update; otherwise they are computed
+    /// here. Returns the (detached) loss.
+    fn actor_step(&mut self, p: &Prepared, features: Option<(Tensor, Tensor)>) -> Tensor {
+        let (conv, fd) = match features {
+            Some(f) => f,
+            None => tch::no_grad(|| self.encoder.forward_both(&self.enc.online, &p.obs, true)),
+        };
+        let fa = match &self.actor_enc {
+            Some(g) => self.encoder.forward(&g.online, &p.obs, true),
+            None => self.actor_input((conv, fd.shallow_clone())),
+        };
+        let pre = self
+            .actor
+            .forward_pre(&self.actor_g.online, &fa, None, true);
+        let mu = pre.tanh();
+        let q = self.critic.q1(&self.critic_g.online, &fd, &mu, true);
+        let mut loss = -q.mean(Kind::Float);
+        if self.cfg.actor_pre_tanh_l2 > 0.0 {
+            // Keeps the tanh out of deep saturation, where dQ/da * (1 - mu^2) vanishes but
+            // Adam's normalisation still steps the actor further out (SAC v1's 1e-3 mean
+            // regulariser on the pre-tanh mean).
+            loss += pre.square().mean(Kind::Float) * self.cfg.actor_pre_tanh_l2;
+        }
+        match &mut self.actor_enc {
+            Some(ae) => {
+                let mut g =
+                    ParamSet::flat_grad_of(&loss, &[&ae.online, &self.actor_g.online]).into_iter();
+                let (g1, g2) = (g.next().flatten(), g.next().flatten());
+                ae.step(g1);
+                self.actor_g.step(g2);
+            }
+            None => {
+                let g = ParamSet::flat_grad_of(&loss, &[&self.actor_g.online])
+                    .pop()
+                    .flatten();
+                self.actor_g.step(g);
+            }
+        }
+        loss.detach()
+    }
+
+    /// Soft update of every group's target towards its online parameters (rate `tau`).
+    fn soft_update_targets(&mut self) {
+        let tau = self.cfg.tau;
+        for (_, g) in self.groups_mut() {
+            g.soft_update(tau);
+        }
     }
 
     /// The groups [`Agent::act`] reads: the encoder the actor uses, and the actor.
@@ -1084,32 +1070,5 @@ mod tests {
                 .with_overrides(&serde_json::json!({"tau": "x"}))
                 .is_err()
         );
-    }
-
-    #[test]
-    fn random_shift_is_replicate_pad_then_crop() {
-        tch::set_num_threads(1);
-        let (b, c, h, w, pad) = (4usize, 2usize, 6usize, 5usize, 2usize);
-        let src: Vec<u8> = (0..b * c * h * w).map(|i| (i * 7 % 251) as u8).collect();
-        let shifts = [(0usize, 4usize), (2, 2), (3, 1), (4, 0)];
-        let got = random_shift_host(&src, [b, c, h, w], &shifts, pad);
-        let x = Tensor::from_slice(&src).view([b as i64, c as i64, h as i64, w as i64]);
-        let padded = x.to_kind(Kind::Float).replication_pad2d([pad as i64; 4]);
-        let got = Tensor::from_slice(&got).view([b as i64, c as i64, h as i64, w as i64]);
-        for (i, &(dy, dx)) in shifts.iter().enumerate() {
-            let want = padded
-                .get(i as i64)
-                .narrow(1, dy as i64, h as i64)
-                .narrow(2, dx as i64, w as i64);
-            assert!(
-                got.get(i as i64).to_kind(Kind::Float).equal(&want),
-                "sample {i}"
-            );
-        }
-        // The centre shift is the identity.
-        assert!(got.get(1).equal(&x.get(1)));
-        // Shifts larger than the image replicate the edge.
-        let big = random_shift_host(&src, [b, c, h, w], &[(0, 0); 4], 9);
-        assert!(big.iter().take(h * w).all(|&v| v == src[0]));
     }
 }
