@@ -1,14 +1,15 @@
 //! `ddpg-pixels doctor`: what native pieces were found, each with a hint when missing.
 
 use std::fmt::Write as _;
-use std::path::PathBuf;
+
+use crate::hw;
 
 /// The libtorch version of the library this process loaded, read from the `version.py` (pip
 /// wheel) or `build-version` (libtorch zip) next to the loaded `libtorch_cpu.so`.
 pub fn libtorch_version() -> Option<String> {
     // Touch libtorch so it is surely mapped.
     let _ = tch::utils::has_openmp();
-    let lib = loaded_library_path("libtorch_cpu.so")?;
+    let lib = hw::loaded_library_path("libtorch_cpu.so")?;
     let root = lib.parent()?.parent()?.to_path_buf();
     if let Ok(v) = std::fs::read_to_string(root.join("build-version")) {
         return Some(v.trim().to_string());
@@ -17,15 +18,6 @@ pub fn libtorch_version() -> Option<String> {
     text.lines()
         .find_map(|l| l.strip_prefix("__version__ = "))
         .map(|v| v.trim().trim_matches('\'').trim_matches('"').to_string())
-}
-
-/// Path of a shared object mapped into this process, from /proc/self/maps.
-pub fn loaded_library_path(name: &str) -> Option<PathBuf> {
-    let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
-    maps.lines()
-        .filter_map(|l| l.split_whitespace().nth(5))
-        .find(|p| p.rsplit('/').next().is_some_and(|f| f.starts_with(name)))
-        .map(PathBuf::from)
 }
 
 /// The MuJoCo version string reported by the loaded libmujoco.
@@ -44,7 +36,7 @@ pub fn report() -> (String, bool) {
             let _ = writeln!(
                 out,
                 "libtorch:  {v}  ({})",
-                loaded_library_path("libtorch_cpu.so")
+                hw::loaded_library_path("libtorch_cpu.so")
                     .map(|p| p.display().to_string())
                     .unwrap_or_default()
             );
@@ -64,10 +56,10 @@ pub fn report() -> (String, bool) {
         "CUDA:      {}",
         if cuda {
             let devices: Vec<String> = (0..tch::Cuda::device_count().max(0) as usize)
-                .map(|i| match crate::agent::config::cuda_compute_capability(i) {
+                .map(|i| match hw::cuda_compute_capability(i) {
                     Some((major, minor)) => format!(
                         "cuda:{i} compute capability {major}.{minor}, precision auto = {}",
-                        if crate::agent::config::capability_has_fast_bf16((major, minor)) {
+                        if hw::capability_has_fast_bf16((major, minor)) {
                             "bf16"
                         } else {
                             "fp32 (bf16 needs 8.0+)"
@@ -88,25 +80,17 @@ pub fn report() -> (String, bool) {
                 .to_string()
         }
     );
-    let flags: Vec<String> = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("flags"))
-                .map(|l| l.to_string())
+    let flags: Vec<String> = hw::cpu_flags()
+        .into_iter()
+        .filter(|f| {
+            ["avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"].contains(&f.as_str())
         })
-        .map(|l| {
-            l.split_whitespace()
-                .filter(|f| ["avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"].contains(f))
-                .map(String::from)
-                .collect()
-        })
-        .unwrap_or_default();
-    let bf16 = crate::agent::config::cpu_has_fast_bf16();
+        .collect();
+    let bf16 = hw::cpu_has_fast_bf16();
     let _ = writeln!(
         out,
         "CPU:       {} ({}); precision auto on cpu = {}",
-        cpu_model().unwrap_or_else(|| "unknown".into()),
+        hw::cpu_model().unwrap_or_else(|| "unknown".into()),
         if flags.is_empty() {
             "no AVX2/AVX-512 flags seen".to_string()
         } else {
@@ -122,7 +106,7 @@ pub fn report() -> (String, bool) {
         out,
         "MuJoCo:    {}  ({})",
         mujoco_version(),
-        loaded_library_path("libmujoco.so")
+        hw::loaded_library_path("libmujoco.so")
             .map(|p| p.display().to_string())
             .unwrap_or_default()
     );
@@ -169,13 +153,4 @@ pub fn report() -> (String, bool) {
         }
     }
     (out, ok)
-}
-
-/// The CPU model name from /proc/cpuinfo.
-pub fn cpu_model() -> Option<String> {
-    let t = std::fs::read_to_string("/proc/cpuinfo").ok()?;
-    t.lines()
-        .find(|l| l.starts_with("model name"))
-        .and_then(|l| l.split(':').nth(1))
-        .map(|s| s.trim().to_string())
 }

@@ -816,7 +816,7 @@ fn record_and_tasks_and_doctor() {
     let o = run(&["record", "cartpole_swingup", "--size", "0"]);
     assert_exit(&o, 2, &["--size"]);
     let o = run(&["doctor"]);
-    let auto = if ddpg_pixels::agent::config::cpu_has_fast_bf16() {
+    let auto = if ddpg_pixels::hw::cpu_has_fast_bf16() {
         "precision auto on cpu = bf16"
     } else {
         "precision auto on cpu = fp32"

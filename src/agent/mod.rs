@@ -987,7 +987,8 @@ mod tests {
 
     #[test]
     fn precision_resolves() {
-        use config::{compute_kind, cpu_has_fast_bf16, cuda_compute_capability};
+        use crate::hw::{cpu_has_fast_bf16, cuda_compute_capability};
+        use config::compute_kind;
         assert_eq!(compute_kind(Precision::Fp32, Device::Cpu), Kind::Float);
         assert_eq!(compute_kind(Precision::Bf16, Device::Cpu), Kind::BFloat16);
         let auto = compute_kind(Precision::Auto, Device::Cpu);

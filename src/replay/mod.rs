@@ -205,23 +205,6 @@ fn per_slot_bytes(cfg: &ReplayConfig) -> u64 {
     (cfg.obs.numel() * cfg.obs.elem_bytes() + cfg.action_dim * 4 + 4 + 4 + 1) as u64
 }
 
-/// `MemAvailable` from `/proc/meminfo` in bytes; `None` where it cannot be read.
-pub fn mem_available() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    parse_mem_available(&text)
-}
-
-fn parse_mem_available(meminfo: &str) -> Option<u64> {
-    let line = meminfo.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let mut parts = line["MemAvailable:".len()..].split_whitespace();
-    let value: u64 = parts.next()?.parse().ok()?;
-    match parts.next() {
-        Some("kB") | Some("KB") | Some("kb") => value.checked_mul(1024),
-        None => Some(value),
-        Some(_) => None,
-    }
-}
-
 /// The frame-deduplicated replay ring; see the [module docs](self) for the model.
 #[derive(Debug)]
 pub struct ReplayBuffer {
@@ -256,7 +239,7 @@ impl ReplayBuffer {
     /// `/proc/meminfo` cannot be read). Memory is reserved up front (zeroed pages, which the
     /// OS commits as the ring fills).
     pub fn new(cfg: ReplayConfig) -> Result<Self, ReplayError> {
-        Self::with_memory_limit(cfg, mem_available())
+        Self::with_memory_limit(cfg, crate::hw::mem_available())
     }
 
     /// Like [`new`](Self::new) but checks against `available` bytes (`None`: no check).
@@ -593,14 +576,6 @@ impl ReplayBuffer {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn parses_meminfo() {
-        let text = "MemTotal:       24000000 kB\nMemAvailable:   1000 kB\n";
-        assert_eq!(parse_mem_available(text), Some(1_024_000));
-        assert_eq!(parse_mem_available("MemTotal: 5 kB\n"), None);
-        assert!(mem_available().is_some_and(|b| b > 0));
-    }
 
     #[test]
     fn paper_buffer_size_is_about_12_gb() {

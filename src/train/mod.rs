@@ -786,7 +786,7 @@ impl Trainer {
             wall_seconds: wall,
             env_steps_per_second: self.st.step as f64 / wall.max(1e-9),
             updates_per_second: self.st.updates as f64 / wall.max(1e-9),
-            peak_rss_bytes: rundir::peak_rss_bytes().unwrap_or(0),
+            peak_rss_bytes: crate::hw::peak_rss_bytes().unwrap_or(0),
             final_eval: self.st.last_eval,
             best_eval: self.st.best_eval,
             timers: self.st.timers.clone(),
