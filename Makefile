@@ -14,9 +14,11 @@ train: deps
 	$(CARGO) build --release --locked
 	$${CARGO_TARGET_DIR:-target}/release/ddpg-pixels train cartpole_swingup $(ARGS)
 
-## The whole test suite: set up, build, run every test.
+## The whole test suite: set up, build, run every test, then the Slurm sweep on a real
+## single-node cluster.
 test: deps
 	$(CARGO) test --locked --no-fail-fast
+	scripts/slurm-test
 
 doctor: deps
 	$(CARGO) run --release --locked -- doctor

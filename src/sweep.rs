@@ -1187,7 +1187,8 @@ fn run_pool(
 /// A bash script for `sbatch`: a job array of one task per run, each running
 /// `exe sweep SPEC --index $SLURM_ARRAY_TASK_ID --threads C` (C = `cpus_per_task`). Tasks are
 /// requeueable, get SIGTERM two minutes before the time limit (the run saves a checkpoint),
-/// and write their output to `OUT/slurm-JOB_TASK.out` (the folder must exist before the job
+/// and append their output to `OUT/slurm-JOB_TASK.out` (a requeued task's attempts follow each
+/// other there; the folder must exist before the job
 /// starts). The spec path is made absolute (symlinks resolved when it exists); `exe` is used
 /// as given.
 pub fn slurm_script(
@@ -1217,6 +1218,7 @@ pub fn slurm_script(
         s.push_str(&format!("#SBATCH --gres={g}\n"));
     }
     s.push_str("#SBATCH --requeue\n");
+    s.push_str("#SBATCH --open-mode=append\n");
     s.push_str(&format!(
         "#SBATCH --output={}/slurm-%A_%a.out\n",
         out.display()
@@ -1253,11 +1255,13 @@ fn sh_quote(s: &str) -> String {
 }
 
 /// Run one run of the sweep, the one of `index`, in the foreground (a Slurm array task): skip
-/// it when complete, resume it when it has a checkpoint, else train it. The child shares this
-/// process's stdout and stderr; an interrupt (SIGINT, SIGTERM) is forwarded to it as SIGINT,
-/// so it saves a checkpoint and exits. Threads: `spec.threads` (a command-line `--threads` is
-/// applied by setting it), else the available cores. Ok when the child exits with status 0
-/// (also after an interrupt); its exit status as a [`SweepError::Runtime`] otherwise.
+/// it when complete, resume it when it has a checkpoint, else train it. This process becomes
+/// the `train` process (`exec`), so that a signal meant for the task reaches the run once: Slurm
+/// signals every process of a job on `scancel`, preemption or requeue, and a run that got the
+/// signal twice (directly and forwarded) would take the second as "exit without saving".
+/// The run's SIGTERM handling then saves a checkpoint and exits. Threads: `spec.threads` (a
+/// command-line `--threads` is applied by setting it), else the available cores. Returns only
+/// when the run is complete already, or as an error when `exec` fails.
 pub fn run_index(
     spec: &SweepSpec,
     runs: &[RunSpec],
@@ -1280,54 +1284,21 @@ pub fn run_index(
         RunStatus::Resumable => (resume_args(run, spec), "resuming"),
         RunStatus::New => (train_args(run, spec, threads), "starting"),
     };
-    install_handler()?;
-    let baseline = SIGNALS.load(Ordering::SeqCst);
-    let child = spawn(
-        child_command(exe, &args)
-            .stdout(Stdio::inherit())
-            .stderr(Stdio::inherit()),
-    )
-    .map_err(|e| SweepError::Runtime(format!("cannot start {}: {e}", exe.display())))?;
     eprintln!(
         "sweep: run {index} {}: {what} (pid {})",
         run.name,
-        child.id()
+        std::process::id()
     );
-    let st = supervise(child, &SIGNALS, baseline)
-        .map_err(|e| SweepError::Runtime(format!("{}: cannot wait for the run: {e}", run.name)))?;
-    if st.success() {
-        Ok(())
-    } else {
-        Err(SweepError::Runtime(format!(
-            "{}: train ended with {}",
-            run.name,
-            describe(st)
-        )))
+    let mut cmd = Command::new(exe);
+    cmd.args(&args);
+    if std::env::var_os("OMP_WAIT_POLICY").is_none() {
+        cmd.env("OMP_WAIT_POLICY", "PASSIVE");
     }
-}
-
-/// Wait for a child, forwarding each interrupt counted in `signals` above `seen` as SIGINT.
-fn supervise(
-    mut child: Child,
-    signals: &AtomicUsize,
-    mut seen: usize,
-) -> std::io::Result<ExitStatus> {
-    loop {
-        let now = signals.load(Ordering::SeqCst);
-        if now != seen {
-            seen = now;
-            interrupt(&child);
-        }
-        match child.try_wait() {
-            Ok(Some(st)) => return Ok(st),
-            Ok(None) => std::thread::sleep(POLL),
-            Err(e) => {
-                let _ = child.kill();
-                let _ = child.wait();
-                return Err(e);
-            }
-        }
-    }
+    let e = cmd.exec();
+    Err(SweepError::Runtime(format!(
+        "cannot start {}: {e}",
+        exe.display()
+    )))
 }
 
 #[cfg(test)]
@@ -1614,6 +1585,7 @@ set = { "agent.n_step" = 3 }
             "#SBATCH --partition=gpu",
             "#SBATCH --time=04:00:00",
             "#SBATCH --requeue",
+            "#SBATCH --open-mode=append",
             "#SBATCH --signal=B:TERM@120",
             output.as_str(),
             exec.as_str(),

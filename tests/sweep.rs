@@ -195,3 +195,58 @@ fn bad_specs_exit_2_and_slurm_script_is_an_array() {
     let saved = std::fs::read_to_string(tmp.path().join("runs/sweep.sbatch")).unwrap();
     assert_eq!(saved, script);
 }
+
+#[test]
+fn an_array_task_signalled_like_slurm_saves_resumes_and_then_skips() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = write_spec(tmp.path(), 6000, "[1, 2]", r#""agent.tau" = [0.01]"#);
+    let o = run(&["sweep", &spec, "--index", "2"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("out of range"), "{}", text(&o));
+
+    let dir = tmp
+        .path()
+        .join("runs/cartpole_balance_state_default_tau0.01_seed2");
+    let task = bin()
+        .args(["sweep", &spec, "--index", "1"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !dir.join("checkpoints/latest/trainer.json").is_file() {
+        assert!(t0.elapsed() < Duration::from_secs(600), "no checkpoint");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // Slurm's scancel and requeue signal every process of the task: SIGTERM to each process
+    // that runs this run. The run gets it once, saves a checkpoint and exits 0.
+    let pids = Command::new("pgrep")
+        .args(["-f", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let pids = String::from_utf8_lossy(&pids.stdout).to_string();
+    let pids: Vec<&str> = pids.split_whitespace().collect();
+    assert_eq!(pids, [task.id().to_string()], "one process per array task");
+    let _ = Command::new("kill").args(["-TERM", pids[0]]).status();
+    let o = task.wait_with_output().unwrap();
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{t}");
+    assert!(t.contains("checkpoint saved"), "{t}");
+    assert!(!dir.join("summary.json").is_file(), "completed:\n{t}");
+
+    // The requeued task resumes and completes; a third start skips it.
+    let o = run(&["sweep", &spec, "--index", "1"]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{t}");
+    assert!(t.contains("resuming") && t.contains("from env step"), "{t}");
+    assert!(dir.join("summary.json").is_file(), "{t}");
+    let o = run(&["sweep", &spec, "--index", "1"]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(text(&o).contains("complete"), "{}", text(&o));
+    assert!(
+        !tmp.path()
+            .join("runs/cartpole_balance_state_default_tau0.01_seed1")
+            .exists(),
+        "--index 1 touched run 0"
+    );
+}
