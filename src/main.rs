@@ -25,6 +25,9 @@ enum Command {
     /// Run a sweep of training runs from a spec file (tasks x obs x axes x seeds): here, --jobs
     /// at a time; one run (--index); or write a Slurm job-array script (--slurm).
     Sweep(ddpg_pixels::sweep::SweepArgs),
+    /// Write one episode of a task's env under seeded random actions (states, observations,
+    /// rewards, frames), to check it against dm_control (scripts/dmc-check.sh).
+    Trace(ddpg_pixels::trace::TraceArgs),
     /// List the registered tasks.
     Tasks,
     /// Print the versions and capabilities found (libtorch, CUDA, MuJoCo, GL back ends).
@@ -44,6 +47,7 @@ fn main() -> ExitCode {
         Command::Record(a) => cli::record(&a),
         Command::Compare(a) => cli::compare(&a),
         Command::Sweep(a) => ddpg_pixels::sweep::run(&a).map_err(cli::CliError::from),
+        Command::Trace(a) => ddpg_pixels::trace::run(&a),
         Command::Tasks => {
             println!(
                 "{:<24} {:>6} {:>5} {:>14}  about",
