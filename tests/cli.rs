@@ -1039,3 +1039,121 @@ fn every_task_trains_from_state_and_pixels() {
         }
     }
 }
+
+#[test]
+fn trace_writes_the_states_the_env_goes_through() {
+    use ddpg_pixels::env::{Env, EnvConfig, ObsMode};
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("t");
+    let o = run(&[
+        "trace",
+        "cartpole_swingup",
+        "--steps",
+        "30",
+        "--frames",
+        "0,30,99",
+        "--seed",
+        "4",
+        "--gl",
+        "osmesa",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_exit(&o, 0, &["30 env steps of cartpole_swingup"]);
+    let json = std::fs::read_to_string(out.join("trace.json")).unwrap();
+    let tr: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let rows = |k: &str| -> Vec<Vec<f64>> {
+        tr[k]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                r.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect()
+            })
+            .collect()
+    };
+    let actions = rows("actions");
+    assert_eq!(actions.len(), 30);
+    assert!(actions.iter().flatten().all(|a| (-1.0..=1.0).contains(a)));
+    assert_eq!(tr["frame_steps"], serde_json::json!([0, 30]));
+    assert!(tr["model"]["geom_pos"].as_array().unwrap().len() % 3 == 0);
+
+    // The same env, stepped with the recorded actions, goes through the recorded states.
+    let mut env = Env::new(EnvConfig {
+        task: "cartpole_swingup".into(),
+        obs: ObsMode::State,
+        action_repeat: 1,
+        ..EnvConfig::default()
+    })
+    .unwrap();
+    env.reset(Some(4)).unwrap();
+    let start: Vec<f64> = tr["start"]["qpos"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(env.qpos().iter().zip(&start).all(|(a, b)| (a - b).abs() < 1e-12));
+    let (qpos, rewards) = (rows("qpos"), tr["reward"].as_array().unwrap().clone());
+    for (t, a) in actions.iter().enumerate() {
+        let a: Vec<f32> = a.iter().map(|&v| v as f32).collect();
+        let ts = env.step(&a).unwrap();
+        // JSON text keeps 17 digits; its parse may land one ulp away.
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1.0);
+        assert!(
+            env.qpos().iter().zip(&qpos[t]).all(|(&a, &b)| close(a, b)),
+            "step {}: {:?} vs {:?}",
+            t + 1,
+            env.qpos(),
+            qpos[t]
+        );
+        assert!(close(ts.reward, rewards[t].as_f64().unwrap()), "step {}", t + 1);
+    }
+
+    // Frames: raw 64x64 RGB at the asked steps within the episode, and the pole moved.
+    let f0 = std::fs::read(out.join("frame_0000.rgb")).unwrap();
+    let f30 = std::fs::read(out.join("frame_0030.rgb")).unwrap();
+    assert_eq!((f0.len(), f30.len()), (64 * 64 * 3, 64 * 64 * 3));
+    assert_ne!(f0, f30);
+    assert!(!out.join("frame_0099.rgb").exists());
+
+    // Same seed, same trace.
+    let out2 = tmp.path().join("t2");
+    let o = run(&[
+        "trace",
+        "cartpole_swingup",
+        "--steps",
+        "30",
+        "--seed",
+        "4",
+        "--gl",
+        "osmesa",
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert_exit(&o, 0, &[]);
+    let again: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out2.join("trace.json")).unwrap()).unwrap();
+    assert_eq!(again["qpos"], tr["qpos"]);
+
+    let o = run(&[
+        "trace",
+        "cartpole_swingdown",
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert_exit(&o, 2, &["unknown task 'cartpole_swingdown'"]);
+    let o = run(&[
+        "trace",
+        "cartpole_swingup",
+        "--steps",
+        "0",
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert_exit(&o, 2, &["--steps must be at least 1"]);
+}
