@@ -549,31 +549,10 @@ pub struct EnvSnapshot {
     pub physics_steps: usize,
     /// Whether the episode had ended.
     pub needs_reset: bool,
-    /// The frame stack (pixels), empty for state.
-    #[serde(with = "serde_bytes_b64")]
+    /// The frame stack (pixels), empty for state; hex text in JSON (compact enough for one
+    /// 9x64x64 stack).
+    #[serde(with = "crate::hex::serde")]
     pub stack: Vec<u8>,
-}
-
-mod serde_bytes_b64 {
-    //! Frame bytes in JSON as a hex string (compact enough for one 9x64x64 stack).
-    use serde::{Deserialize, Deserializer, Serializer};
-    pub fn serialize<S: Serializer>(v: &[u8], s: S) -> Result<S::Ok, S::Error> {
-        let mut out = String::with_capacity(v.len() * 2);
-        for b in v {
-            out.push_str(&format!("{b:02x}"));
-        }
-        s.serialize_str(&out)
-    }
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
-        let s = String::deserialize(d)?;
-        if s.len() % 2 != 0 {
-            return Err(serde::de::Error::custom("odd hex length"));
-        }
-        (0..s.len())
-            .step_by(2)
-            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).map_err(serde::de::Error::custom))
-            .collect()
-    }
 }
 
 /// Compiles a task's model. MuJoCo's warnings go to [`mujoco_log`] (none reach the terminal

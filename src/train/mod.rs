@@ -811,18 +811,14 @@ fn fmt_opt(v: Option<f64>) -> String {
     v.map(|v| format!("{v:.1}")).unwrap_or_else(|| "-".into())
 }
 
+/// The replay RNG's state as hex text (trainer.json).
 fn rng_hex(rng: &ReplayRng) -> String {
-    rng.to_bytes().iter().map(|b| format!("{b:02x}")).collect()
+    crate::hex::encode(&rng.to_bytes())
 }
 
+/// A replay RNG from the hex text [`rng_hex`] wrote.
 fn hex_rng(s: &str) -> Option<ReplayRng> {
-    if s.len() != 64 {
-        return None;
-    }
-    let mut b = [0u8; 32];
-    for (i, byte) in b.iter_mut().enumerate() {
-        *byte = u8::from_str_radix(&s[2 * i..2 * i + 2], 16).ok()?;
-    }
+    let b: [u8; 32] = crate::hex::decode(s).ok()?.try_into().ok()?;
     ReplayRng::from_bytes(&b)
 }
 
