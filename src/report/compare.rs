@@ -31,8 +31,10 @@ impl From<std::io::Error> for CompareError {
 /// One group of runs in a comparison (same task, observation mode, preset and settings).
 #[derive(Debug, Clone)]
 pub struct Group {
-    /// e.g. "pixels / default".
+    /// e.g. "pixels / default" (with runs of several tasks, "cartpole_swingup: pixels / default").
     pub label: String,
+    /// The runs' task.
+    pub task: String,
     /// (seed, run dir, eval rows, summary).
     pub runs: Vec<(u64, PathBuf, Vec<EvalRow>, Option<Summary>)>,
 }
@@ -77,6 +79,7 @@ impl Comparison {
                 .entry(label.clone())
                 .or_insert_with(|| Group {
                     label,
+                    task: cfg.env.task.clone(),
                     runs: vec![],
                 })
                 .runs
@@ -85,9 +88,34 @@ impl Comparison {
         Ok(Comparison { groups, tasks })
     }
 
-    /// The markdown table: per group, the scores at each step of `at` and the runs' mean
-    /// speed and memory, then a note on the statistics.
+    /// The markdown report: per group, the scores at each step of `at` and the runs' mean
+    /// speed and memory, then a note on the statistics. With runs of several tasks, one table
+    /// per task under a `### TASK` heading.
     pub fn markdown(&self, at: &[u64]) -> String {
+        let mut md = String::new();
+        if self.tasks.len() > 1 {
+            for task in &self.tasks {
+                md.push_str(&format!("### {task}\n\n"));
+                let groups: Vec<&Group> =
+                    self.groups.values().filter(|g| &g.task == task).collect();
+                md.push_str(&self.table(&groups, at, &format!("{task}: ")));
+                md.push('\n');
+            }
+        } else {
+            let groups: Vec<&Group> = self.groups.values().collect();
+            md.push_str(&self.table(&groups, at, ""));
+        }
+        md.push_str(&format!(
+            "\nstd: the sample standard deviation over seeds (n - 1). IQM: the mean of the middle \
+             50% of the seeds' scores (the mean below 4 seeds); its 95% interval is the percentile \
+             interval of {} stratified bootstrap resamples of the seeds (rliable).\n",
+            stats::BOOTSTRAP_REPS
+        ));
+        md
+    }
+
+    /// One markdown table of `groups`, their labels without `prefix`.
+    fn table(&self, groups: &[&Group], at: &[u64], prefix: &str) -> String {
         let mut md = String::new();
         md.push_str("| runs | seeds |");
         for s in at {
@@ -104,8 +132,9 @@ impl Comparison {
         let mean = |xs: Vec<f64>| (!xs.is_empty()).then(|| stats::mean(&xs));
         let fmt =
             |v: Option<f64>, p: usize| v.map(|v| format!("{v:.p$}")).unwrap_or_else(|| "-".into());
-        for g in self.groups.values() {
-            md.push_str(&format!("| {} | {} |", g.label, g.runs.len()));
+        for g in groups {
+            let label = g.label.strip_prefix(prefix).unwrap_or(&g.label);
+            md.push_str(&format!("| {} | {} |", label, g.runs.len()));
             for &s in at {
                 md.push_str(&match value_at(g, s) {
                     Some(v) => format!(
@@ -139,12 +168,6 @@ impl Comparison {
                 ),
             ));
         }
-        md.push_str(&format!(
-            "\nstd: the sample standard deviation over seeds (n - 1). IQM: the mean of the middle \
-             50% of the seeds' scores (the mean below 4 seeds); its 95% interval is the percentile \
-             interval of {} stratified bootstrap resamples of the seeds (rliable).\n",
-            stats::BOOTSTRAP_REPS
-        ));
         md
     }
 
@@ -435,9 +458,20 @@ mod tests {
     /// A hand-written run directory: config.toml of `obs`/default with `seed`, and eval rows
     /// (step, mean) in metrics.jsonl.
     fn fake_run(root: &Path, name: &str, obs: ObsMode, seed: u64, evals: &[(u64, f64)]) -> PathBuf {
+        fake_task_run(root, name, "cartpole_swingup", obs, seed, evals)
+    }
+
+    fn fake_task_run(
+        root: &Path,
+        name: &str,
+        task: &str,
+        obs: ObsMode,
+        seed: u64,
+        evals: &[(u64, f64)],
+    ) -> PathBuf {
         let d = root.join(name);
         std::fs::create_dir_all(&d).unwrap();
-        let mut c = TrainConfig::preset(Preset::Default, "cartpole_swingup", obs);
+        let mut c = TrainConfig::preset(Preset::Default, task, obs);
         c.seed = seed;
         std::fs::write(
             d.join("config.toml"),
@@ -454,6 +488,61 @@ mod tests {
             .collect();
         std::fs::write(d.join("metrics.jsonl"), lines.join("\n") + "\n").unwrap();
         d
+    }
+
+    #[test]
+    fn runs_of_several_tasks_get_one_table_per_task() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path();
+        let mut runs = Vec::new();
+        for (i, (task, obs, score)) in [
+            ("cartpole_swingup", ObsMode::Pixels, 500.0),
+            ("cartpole_swingup", ObsMode::State, 800.0),
+            ("walker_walk", ObsMode::Pixels, 300.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let d = fake_task_run(root, &format!("r{i}"), task, obs, 1, &[(100_000, score)]);
+            let cfg = crate::train::rundir::read_config_file(&d.join("config.toml")).unwrap();
+            runs.push((d, cfg));
+        }
+        let cmp = Comparison::of_runs(runs).unwrap();
+        let md = cmp.markdown(&[100_000]);
+        let cart = md.find("### cartpole_swingup").expect("cartpole heading");
+        let walker = md.find("### walker_walk").expect("walker heading");
+        assert!(cart < walker, "{md}");
+        let (cart_part, walker_part) = md.split_at(walker);
+        assert!(
+            cart_part.contains("| pixels / default | 1 | 500 ± 0 (500)"),
+            "{md}"
+        );
+        assert!(
+            cart_part.contains("| state / default | 1 | 800 ± 0 (800)"),
+            "{md}"
+        );
+        assert!(!cart_part.contains("300"), "{md}");
+        assert!(
+            walker_part.contains("| pixels / default | 1 | 300 ± 0 (300)"),
+            "{md}"
+        );
+        assert!(!walker_part.contains("800"), "{md}");
+        assert_eq!(md.matches("| runs | seeds |").count(), 2, "{md}");
+        // One task: one table, no heading.
+        let one = Comparison {
+            groups: cmp
+                .groups
+                .clone()
+                .into_iter()
+                .filter(|(_, g)| g.task == "walker_walk")
+                .collect(),
+            tasks: ["walker_walk".to_string()].into(),
+        };
+        let md = one.markdown(&[100_000]);
+        assert!(
+            !md.contains("###") && md.matches("| runs | seeds |").count() == 1,
+            "{md}"
+        );
     }
 
     #[test]
@@ -487,6 +576,7 @@ mod tests {
         ];
         let group = |names: &[usize]| Group {
             label: "g".into(),
+            task: "cartpole_swingup".into(),
             runs: names
                 .iter()
                 .map(|&i| {
