@@ -1,6 +1,10 @@
 //! Environment speed: physics steps/s (state), rendered agent steps/s at 64x64 per GL back end
-//! (cheap look), and the cost of one render in the cheap and the DMC look.
-//! Run: `cargo bench --bench env` (one core: the env is single-threaded).
+//! (cheap look), the cost of one render in the cheap and the DMC look, and per task
+//! (`env_tasks`) one rendered agent step at 64x64 with action repeat 1 (one control step and
+//! one render of the pixel camera, EGL, cheap look: the unit of
+//! `shared/peers/dmc_env_fps.py --domain D --task T --fast-visuals`).
+//! Run: `cargo bench --bench env` (one core: the env is single-threaded); one task:
+//! `cargo bench --bench env -- env_tasks/walker_walk`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use ddpg_pixels::env::{Env, EnvConfig, ObsMode};
@@ -69,9 +73,49 @@ fn benches(c: &mut Criterion) {
     g.finish();
 }
 
+/// The pixel benchmark's tasks (the six of PlaNet and DrQ, and pendulum).
+const TASKS: [&str; 7] = [
+    "cartpole_swingup",
+    "reacher_easy",
+    "finger_spin",
+    "cheetah_run",
+    "walker_walk",
+    "ball_in_cup_catch",
+    "pendulum_swingup",
+];
+
+fn task_benches(c: &mut Criterion) {
+    let mut g = c.benchmark_group("env_tasks");
+    for task in TASKS {
+        let mut env = Env::new(EnvConfig {
+            task: task.into(),
+            action_repeat: 1,
+            gl: GlChoice::Egl,
+            quality: RenderQuality::Cheap,
+            ..Default::default()
+        })
+        .unwrap();
+        env.reset(Some(0)).unwrap();
+        let dim = env.action_spec().dim;
+        let mut sign = 0.5f32;
+        g.bench_function(task, |b| {
+            b.iter(|| {
+                sign = -sign;
+                let action = vec![sign; dim];
+                let ts = env.step(&action).unwrap();
+                if ts.last {
+                    env.reset(None).unwrap();
+                }
+                black_box(ts);
+            })
+        });
+    }
+    g.finish();
+}
+
 criterion_group! {
     name = env_benches;
     config = Criterion::default().sample_size(30).measurement_time(std::time::Duration::from_secs(3));
-    targets = benches
+    targets = benches, task_benches
 }
 criterion_main!(env_benches);
