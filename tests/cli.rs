@@ -1097,7 +1097,12 @@ fn trace_writes_the_states_the_env_goes_through() {
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
-    assert!(env.qpos().iter().zip(&start).all(|(a, b)| (a - b).abs() < 1e-12));
+    assert!(
+        env.qpos()
+            .iter()
+            .zip(&start)
+            .all(|(a, b)| (a - b).abs() < 1e-12)
+    );
     let (qpos, rewards) = (rows("qpos"), tr["reward"].as_array().unwrap().clone());
     for (t, a) in actions.iter().enumerate() {
         let a: Vec<f32> = a.iter().map(|&v| v as f32).collect();
@@ -1111,7 +1116,11 @@ fn trace_writes_the_states_the_env_goes_through() {
             env.qpos(),
             qpos[t]
         );
-        assert!(close(ts.reward, rewards[t].as_f64().unwrap()), "step {}", t + 1);
+        assert!(
+            close(ts.reward, rewards[t].as_f64().unwrap()),
+            "step {}",
+            t + 1
+        );
     }
 
     // Frames: raw 64x64 RGB at the asked steps within the episode, and the pole moved.
