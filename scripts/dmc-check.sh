@@ -19,7 +19,7 @@ if ! "$VENV/bin/python" -c "import dm_control" 2> /dev/null; then
 fi
 scripts/setup-deps
 cargo build --release --locked
-BIN="$PWD/${CARGO_TARGET_DIR:-target}/release/ddpg-pixels"
+BIN="$(realpath -m "${CARGO_TARGET_DIR:-target}")/release/ddpg-pixels"
 TASKS=("$@")
 [ ${#TASKS[@]} -gt 0 ] || TASKS=(cartpole_swingup cartpole_balance pendulum_swingup reacher_easy \
   reacher_hard finger_spin cheetah_run walker_walk ball_in_cup_catch)

@@ -10,7 +10,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup-deps
 cargo build --release --locked
-BIN="$PWD/${CARGO_TARGET_DIR:-target}/release/ddpg-pixels"
+BIN="$(realpath -m "${CARGO_TARGET_DIR:-target}")/release/ddpg-pixels"
 RUNS="${RUNS:-runs}"
 SEEDS=("$@")
 [ ${#SEEDS[@]} -gt 0 ] || SEEDS=(1 2 3 4 5)
