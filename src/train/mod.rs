@@ -244,7 +244,7 @@ pub struct Trainer {
     stop: Arc<AtomicBool>,
     // per-episode accumulators (the losses are in `st`, saved with a checkpoint)
     ep_start: (Instant, u64),
-    session_start: Instant,
+    process_start: Instant,
 }
 
 impl Trainer {
@@ -401,7 +401,7 @@ impl Trainer {
             quiet,
             stop,
             ep_start: (Instant::now(), 0),
-            session_start: Instant::now(),
+            process_start: Instant::now(),
         })
     }
 
@@ -460,7 +460,7 @@ impl Trainer {
     }
 
     fn wall(&self) -> f64 {
-        self.st.wall + self.session_start.elapsed().as_secs_f64()
+        self.st.wall + self.process_start.elapsed().as_secs_f64()
     }
 
     /// Run to the configured number of steps, or until the stop flag is set.
