@@ -91,6 +91,14 @@ class Worst:
         if d > LIMIT_STATE and self.first_over is None:
             self.first_over = step
 
+    def note_step(self, tr, t, physics, ts):
+        """Our record of env step t + 1 against dm_control's physics and time step after it."""
+        step = t + 1
+        self.note("qpos", step, tr["qpos"][t], physics.data.qpos)
+        self.note("qvel", step, tr["qvel"][t], physics.data.qvel)
+        self.note("obs", step, tr["obs"][t], flat_obs(ts.observation))
+        self.note("reward", step, [tr["reward"][t]], np.asarray([ts.reward or 0.0]))
+
     def ok(self):
         return all(v <= LIMIT_STATE for v in self.d.values())
 
@@ -106,10 +114,7 @@ def free_run(tr):
     for t, action in enumerate(tr["actions"]):
         ts = env.step(np.asarray(action, dtype=np.float64))
         step = t + 1
-        w.note("qpos", step, tr["qpos"][t], physics.data.qpos)
-        w.note("qvel", step, tr["qvel"][t], physics.data.qvel)
-        w.note("obs", step, tr["obs"][t], flat_obs(ts.observation))
-        w.note("reward", step, [tr["reward"][t]], np.asarray([ts.reward or 0.0]))
+        w.note_step(tr, t, physics, ts)
         if ts.last():
             break
     return w
@@ -139,10 +144,7 @@ def one_steps(tr, trace_dir):
         physics.data.qacc_warmstart[:] = state_at(tr, t)["qacc_warmstart"]
         ts = env.step(np.asarray(action, dtype=np.float64))
         step = t + 1
-        w.note("qpos", step, tr["qpos"][t], physics.data.qpos)
-        w.note("qvel", step, tr["qvel"][t], physics.data.qvel)
-        w.note("obs", step, tr["obs"][t], flat_obs(ts.observation))
-        w.note("reward", step, [tr["reward"][t]], np.asarray([ts.reward or 0.0]))
+        w.note_step(tr, t, physics, ts)
         frame(step)
         if ts.last():
             break
