@@ -899,15 +899,22 @@ fn default_threads(jobs: usize) -> usize {
     (cores / jobs.max(1)).max(1)
 }
 
-/// A child `train` command: no stdin, its own process group (so that a terminal's Ctrl-C
-/// reaches it only through the sweep), and `OMP_WAIT_POLICY=PASSIVE` unless the environment
-/// sets it (spinning OpenMP threads of concurrent runs would steal each other's cores).
-fn child_command(exe: &Path, args: &[String]) -> Command {
+/// A `train` command with `OMP_WAIT_POLICY=PASSIVE` unless the environment sets it (spinning
+/// OpenMP threads of concurrent runs would steal each other's cores).
+fn train_command(exe: &Path, args: &[String]) -> Command {
     let mut c = Command::new(exe);
-    c.args(args).stdin(Stdio::null()).process_group(0);
+    c.args(args);
     if std::env::var_os("OMP_WAIT_POLICY").is_none() {
         c.env("OMP_WAIT_POLICY", "PASSIVE");
     }
+    c
+}
+
+/// A child `train` command: [`train_command`] with no stdin and its own process group (so that
+/// a terminal's Ctrl-C reaches it only through the sweep).
+fn child_command(exe: &Path, args: &[String]) -> Command {
+    let mut c = train_command(exe, args);
+    c.stdin(Stdio::null()).process_group(0);
     c
 }
 
@@ -1289,12 +1296,7 @@ pub fn run_index(
         run.name,
         std::process::id()
     );
-    let mut cmd = Command::new(exe);
-    cmd.args(&args);
-    if std::env::var_os("OMP_WAIT_POLICY").is_none() {
-        cmd.env("OMP_WAIT_POLICY", "PASSIVE");
-    }
-    let e = cmd.exec();
+    let e = train_command(exe, &args).exec();
     Err(SweepError::Runtime(format!(
         "cannot start {}: {e}",
         exe.display()
