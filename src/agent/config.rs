@@ -263,10 +263,9 @@ impl AgentConfig {
     /// shift for pixels (pad 4), the pre-tanh penalty 1e-3 (it keeps the actor off the action
     /// bounds, see [`AgentConfig::actor_pre_tanh_l2`]), twin critics, target smoothing following
     /// the exploration std (clip 0.3), Gaussian exploration 1.0 -> 0.1 over 50k steps, tau 0.01,
-    /// lr 3e-4 both,
-    /// batch 64 (pixels; affordable on a CPU) / 256 (state), reward scale 0.1 / 1, no weight decay, no batch norm, 1000
-    /// warm-up steps, replay 1e6 (pixels 1e5), precision `auto` (bf16 where the hardware has it),
-    /// channels-last convs.
+    /// lr 3e-4 both, batch 256, reward scale 0.1 (pixels) / 1 (state), no weight decay, no batch
+    /// norm, 1000 warm-up steps, replay 1e6 (pixels 1e5), precision `auto` (bf16 where the
+    /// hardware has it), channels-last convs.
     pub fn preset(preset: Preset, pixels: bool) -> AgentConfig {
         match preset {
             Preset::Default => Self::default_preset(pixels),
@@ -338,7 +337,7 @@ impl AgentConfig {
             policy_delay: 1,
             gamma: 0.99,
             n_step: 3,
-            batch_size: if pixels { 64 } else { 256 },
+            batch_size: 256,
             replay_capacity: if pixels { 100_000 } else { 1_000_000 },
             warmup_steps: 1000,
             hidden: if pixels {

@@ -447,10 +447,10 @@ mod tests {
         );
         c.env.action_repeat = 4;
         assert!(group_label(&c).ends_with("env.action_repeat=4)"));
-        c.updates_per_step = 1;
-        assert!(group_label(&c).starts_with("pixels / default (updates_per_step=1, agent."));
+        c.updates_per_step = 2;
+        assert!(group_label(&c).starts_with("pixels / default (updates_per_step=2, agent."));
         c.actor_thread = true;
-        assert!(group_label(&c).contains("updates_per_step=1, actor_thread=true, agent."));
+        assert!(group_label(&c).contains("updates_per_step=2, actor_thread=true, agent."));
         let s = TrainConfig::preset(Preset::Paper, "cartpole_swingup", ObsMode::State);
         assert_eq!(group_label(&s), "state / paper");
     }

@@ -95,13 +95,9 @@ impl TrainConfig {
             steps,
             device: "auto".into(),
             threads: 0,
-            // Pixels, default: two updates per agent step (25k updates in 100k env steps at
-            // repeat 8), for about 1.8x the wall-clock of one (docs/results.md has the runs).
-            updates_per_step: if pixels && preset == Preset::Default {
-                2
-            } else {
-                1
-            },
+            // One update of batch 256 per agent step, pixels and state: on cartpole from pixels
+            // (repeat 8) 12.4k updates, 3.2M samples, in 100k env steps.
+            updates_per_step: 1,
             actor_thread: false,
             actor_sync_every: 1,
             eval_every: 10_000,
@@ -282,7 +278,8 @@ mod tests {
     #[test]
     fn presets_resolve_and_sets_apply() {
         let c = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::Pixels);
-        assert_eq!((c.env.action_repeat, c.updates_per_step), (8, 2));
+        assert_eq!((c.env.action_repeat, c.updates_per_step), (8, 1));
+        assert_eq!(c.agent.batch_size, 256);
         let s = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::State);
         assert_eq!((s.env.action_repeat, s.updates_per_step), (2, 1));
         let c2 = c
