@@ -49,7 +49,20 @@ pub fn report() -> (String, bool) {
             );
         }
     }
-    let _ = writeln!(out, "threads:   {} intra-op", tch::get_num_threads());
+    let wait: Vec<String> = ["OMP_WAIT_POLICY", "GOMP_SPINCOUNT"]
+        .iter()
+        .filter_map(|k| std::env::var(k).ok().map(|v| format!("{k}={v}")))
+        .collect();
+    let _ = writeln!(
+        out,
+        "threads:   {} intra-op, OpenMP wait: {}",
+        tch::get_num_threads(),
+        if wait.is_empty() {
+            "libgomp's default".to_string()
+        } else {
+            wait.join(" ")
+        }
+    );
     let cuda = tch::Cuda::is_available();
     let _ = writeln!(
         out,

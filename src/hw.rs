@@ -124,9 +124,201 @@ pub fn loaded_library_path(name: &str) -> Option<PathBuf> {
         .map(PathBuf::from)
 }
 
+/// How many libtorch threads a process should use on a machine it shares: the cores of its
+/// CPU set that other processes left free over the last few seconds.
+///
+/// libtorch's OpenMP workers spin for a while after each parallel region before they sleep.
+/// Alone, that is the fastest way to wait; two processes whose workers spin on the same cores
+/// take turns at a crawl (two state runs at 2 threads each on 2 cores: about 8 env steps/s
+/// each against 199 alone). One thread per process on its own core does not spin at all. So
+/// a run at `threads = 0` polls the CPU time of its cores ([`CoreShare::poll`]) and gives up
+/// threads that another process needs, and takes them back when it is gone.
+pub struct CoreShare {
+    cpus: Vec<usize>,
+    max_threads: usize,
+    last: CpuTimes,
+    at: std::time::Instant,
+}
+
+/// Busy clock ticks of some CPUs (all processes) and of this process.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct CpuTimes {
+    busy: u64,
+    own: u64,
+}
+
+/// Seconds between two looks at the CPU times.
+const SHARE_PERIOD_S: f64 = 2.0;
+
+impl CoreShare {
+    /// Polls the cores this process may run on, for at most `max_threads` threads. `None`
+    /// where /proc cannot be read (the caller then keeps its thread count).
+    pub fn new(max_threads: usize) -> Option<CoreShare> {
+        let cpus = allowed_cpus()?;
+        let last = cpu_times(&cpus)?;
+        Some(CoreShare {
+            cpus,
+            max_threads: max_threads.max(1),
+            last,
+            at: std::time::Instant::now(),
+        })
+    }
+
+    /// The thread count for the next few seconds, once every [`SHARE_PERIOD_S`] (`None` in
+    /// between, or when /proc could not be read).
+    pub fn poll(&mut self) -> Option<usize> {
+        let dt = self.at.elapsed().as_secs_f64();
+        if dt < SHARE_PERIOD_S {
+            return None;
+        }
+        let now = cpu_times(&self.cpus)?;
+        let ticks = dt * clock_ticks_per_second();
+        let others = now.busy.saturating_sub(self.last.busy) as f64
+            - now.own.saturating_sub(self.last.own) as f64;
+        self.last = now;
+        self.at = std::time::Instant::now();
+        Some(threads_for_free_cores(
+            self.cpus.len() as f64 - (others / ticks).max(0.0),
+            self.max_threads,
+        ))
+    }
+}
+
+/// Threads for `free` cores left by other processes: the whole cores, where a core counts
+/// once it is three quarters free, between 1 and `max`.
+pub fn threads_for_free_cores(free: f64, max: usize) -> usize {
+    ((free + 0.25).floor().max(1.0) as usize).min(max.max(1))
+}
+
+fn clock_ticks_per_second() -> f64 {
+    // SAFETY: sysconf has no preconditions.
+    let t = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if t > 0 { t as f64 } else { 100.0 }
+}
+
+/// The CPUs this process may run on (its affinity mask).
+fn allowed_cpus() -> Option<Vec<usize>> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set, and the size passed is its own.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    let rc =
+        unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+    if rc != 0 {
+        return None;
+    }
+    let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+        .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+        .collect();
+    (!cpus.is_empty()).then_some(cpus)
+}
+
+fn cpu_times(cpus: &[usize]) -> Option<CpuTimes> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let own = std::fs::read_to_string("/proc/self/stat").ok()?;
+    Some(CpuTimes {
+        busy: parse_busy_ticks(&stat, cpus)?,
+        own: parse_own_ticks(&own)?,
+    })
+}
+
+/// Busy ticks (user, nice, system, irq, softirq, steal) of the listed CPUs in /proc/stat.
+fn parse_busy_ticks(stat: &str, cpus: &[usize]) -> Option<u64> {
+    let mut total = 0u64;
+    let mut found = 0;
+    for line in stat.lines() {
+        let mut f = line.split_whitespace();
+        let Some(cpu) = f.next().and_then(|n| n.strip_prefix("cpu")) else {
+            continue;
+        };
+        let Ok(id) = cpu.parse::<usize>() else {
+            continue;
+        };
+        if !cpus.contains(&id) {
+            continue;
+        }
+        let v: Vec<u64> = f.filter_map(|x| x.parse().ok()).collect();
+        if v.len() < 8 {
+            return None;
+        }
+        // user nice system idle iowait irq softirq steal
+        total += v[0] + v[1] + v[2] + v[5] + v[6] + v[7];
+        found += 1;
+    }
+    (found == cpus.len()).then_some(total)
+}
+
+/// This process's user + system ticks from /proc/self/stat (fields 14 and 15; the command
+/// name before them is in parentheses and may hold spaces).
+fn parse_own_ticks(stat: &str) -> Option<u64> {
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn free_cores_give_whole_threads_within_bounds() {
+        assert_eq!(threads_for_free_cores(2.0, 2), 2);
+        assert_eq!(threads_for_free_cores(1.8, 2), 2);
+        assert_eq!(threads_for_free_cores(1.6, 2), 1);
+        assert_eq!(threads_for_free_cores(1.0, 2), 1);
+        assert_eq!(threads_for_free_cores(0.1, 2), 1);
+        assert_eq!(threads_for_free_cores(-0.5, 4), 1);
+        assert_eq!(threads_for_free_cores(3.9, 2), 2);
+        assert_eq!(threads_for_free_cores(3.0, 0), 1);
+    }
+
+    #[test]
+    fn proc_stat_lines_parse() {
+        let stat = "cpu  10 0 10 100 0 0 0 0 0 0\n\
+                    cpu0 1 2 3 100 9 4 5 6 0 0\n\
+                    cpu1 10 20 30 100 9 40 50 60 0 0\n\
+                    intr 5 6\n";
+        assert_eq!(parse_busy_ticks(stat, &[0]), Some(21));
+        assert_eq!(parse_busy_ticks(stat, &[0, 1]), Some(21 + 210));
+        assert_eq!(parse_busy_ticks(stat, &[2]), None);
+        let own = "1234 (ddpg pixels) R 1 2 3 4 5 6 7 8 9 10 77 23 0 0 20 0";
+        assert_eq!(parse_own_ticks(own), Some(100));
+        assert_eq!(parse_own_ticks("garbage"), None);
+    }
+
+    /// Other processes that keep every allowed core busy leave one thread (of as many as
+    /// there are cores).
+    #[test]
+    fn busy_cores_take_threads_away() {
+        let cpus = allowed_cpus().expect("affinity readable");
+        if cpus.len() < 2 {
+            return;
+        }
+        let mut spinners: Vec<std::process::Child> = cpus
+            .iter()
+            .map(|_| {
+                std::process::Command::new("sh")
+                    .args(["-c", "while :; do :; done"])
+                    .spawn()
+                    .unwrap()
+            })
+            .collect();
+        let mut s = CoreShare::new(cpus.len()).unwrap();
+        std::thread::sleep(std::time::Duration::from_secs_f64(SHARE_PERIOD_S + 0.5));
+        let n = s.poll();
+        for c in &mut spinners {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        assert_eq!(n, Some(1), "{} cores all busy elsewhere", cpus.len());
+    }
+
+    #[test]
+    fn this_process_can_be_polled() {
+        let mut s = CoreShare::new(4).expect("/proc readable");
+        assert_eq!(s.poll(), None, "no answer before the period");
+        s.at -= std::time::Duration::from_secs(3);
+        let n = s.poll().expect("an answer after the period");
+        assert!((1..=4).contains(&n), "{n}");
+    }
 
     /// Builds a stand-in for the CUDA driver library with the three entry points that
     /// [`compute_capability_via`] calls, in the signatures of cuda.h, reporting `devices`

@@ -19,7 +19,9 @@ pub struct TrainConfig {
     pub steps: u64,
     /// Compute device: auto, cpu, cuda or cuda:N.
     pub device: String,
-    /// libtorch intra-op threads (0: libtorch's default, one per core).
+    /// libtorch intra-op threads. 0: up to libtorch's default (one per core), fewer while other
+    /// processes use the cores, polled every 2 s ([`crate::hw::CoreShare`]); N: always N, for
+    /// runs that must repeat exactly.
     pub threads: usize,
     /// Gradient updates per agent step once warm-up is over.
     pub updates_per_step: usize,

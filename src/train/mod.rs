@@ -245,6 +245,8 @@ pub struct Trainer {
     // per-episode accumulators (the losses are in `st`, saved with a checkpoint)
     ep_start: (Instant, u64),
     process_start: Instant,
+    // at `threads = 0` on the CPU: the libtorch thread count follows the cores left free
+    share: Option<crate::hw::CoreShare>,
 }
 
 impl Trainer {
@@ -386,6 +388,11 @@ impl Trainer {
             .map_err(|e| TrainError::io(&dir.path.join("metrics.csv"), e))?;
         let stop = Arc::new(AtomicBool::new(false));
         let obs = Obs::State(Vec::new());
+        let share = if cfg.threads == 0 && device == tch::Device::Cpu {
+            crate::hw::CoreShare::new(tch::get_num_threads().max(1) as usize)
+        } else {
+            None
+        };
         Ok(Trainer {
             cfg,
             dir,
@@ -402,6 +409,7 @@ impl Trainer {
             stop,
             ep_start: (Instant::now(), 0),
             process_start: Instant::now(),
+            share,
         })
     }
 
@@ -547,6 +555,11 @@ impl Trainer {
     /// The updates of one agent step (`step`: env steps before it), once warm-up is over and
     /// the replay holds a batch.
     fn learn(&mut self, step: u64) -> Result<(), TrainError> {
+        if let Some(n) = self.share.as_mut().and_then(|s| s.poll()) {
+            if n as i32 != tch::get_num_threads() {
+                tch::set_num_threads(n as i32);
+            }
+        }
         if step < self.cfg.agent.warmup_steps || self.replay.len() < self.cfg.agent.batch_size {
             return Ok(());
         }
