@@ -4,7 +4,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 ARGS ?=
 
-.PHONY: train test deps doctor bench fmt lint
+.PHONY: train test test-timing deps doctor bench fmt lint
 
 deps:
 	scripts/setup-deps
@@ -19,6 +19,11 @@ train: deps
 test: deps
 	$(CARGO) test --locked --no-fail-fast
 	scripts/slurm-test
+
+## The test whose outcome depends on thread timing (the actor thread learning), kept out of
+## `make test`.
+test-timing: deps
+	$(CARGO) test --locked --test cli -- --ignored
 
 doctor: deps
 	$(CARGO) run --release --locked -- doctor

@@ -899,14 +899,13 @@ fn default_threads(jobs: usize) -> usize {
     (cores / jobs.max(1)).max(1)
 }
 
-/// A `train` command with `OMP_WAIT_POLICY=PASSIVE` unless the environment sets it (spinning
-/// OpenMP threads of concurrent runs would steal each other's cores).
+/// A `train` command. The runs share the cores through their thread counts (the spec's, or
+/// [`default_threads`]), not through the OpenMP wait policy: a passive wait halves a small
+/// network's speed when its run has the cores to itself (docs/benchmarks.md), and the
+/// environment's own setting passes through.
 fn train_command(exe: &Path, args: &[String]) -> Command {
     let mut c = Command::new(exe);
     c.args(args);
-    if std::env::var_os("OMP_WAIT_POLICY").is_none() {
-        c.env("OMP_WAIT_POLICY", "PASSIVE");
-    }
     c
 }
 
@@ -1689,9 +1688,8 @@ set = { "agent.n_step" = 3 }
             log2.contains("args: train --resume") && log2.contains("--steps 10"),
             "{log2}"
         );
-        if std::env::var_os("OMP_WAIT_POLICY").is_none() {
-            assert!(log2.contains("omp=PASSIVE"), "{log2}");
-        }
+        let omp = std::env::var("OMP_WAIT_POLICY").unwrap_or_default();
+        assert!(log2.contains(&format!("omp={omp}\n")), "{log2}");
 
         let spec = parse_spec(
             "tasks = [\"cartpole_balance\"]\nseeds = [1, 2]\nobs = [\"state\"]\n\

@@ -871,8 +871,11 @@ fn divergence_stops_with_a_message_and_keeps_the_last_checkpoint() {
 /// The loop with the actor thread learns, and the actor acts with the learner's fresh weights:
 /// cartpole balance from state (15k env steps, 7.5k updates, 1 libtorch thread; under a minute on a quiet core). The
 /// training episodes' returns come from the actor's policy, the evaluation from the
-/// learner's; both must be far above a random or initial policy's (150-350).
+/// learner's; both must be far above a random or initial policy's (150-350). How often the
+/// actor takes fresh weights depends on the two threads' timing, so the run is not
+/// reproducible and this test is left out of `make test`: `make test-timing` runs it.
 #[test]
+#[ignore = "depends on thread timing; run it with `make test-timing`"]
 fn actor_thread_learns_balance_from_state() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
