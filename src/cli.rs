@@ -1,18 +1,15 @@
 //! The subcommands behind the binary, as library functions (so tests can call them too).
 
 use std::fmt::Display;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 
-use crate::agent::{Agent, AgentError, Precision, Preset, parse_device};
-use crate::env::{Env, EnvConfig, EnvError, ObsMode};
+use crate::agent::{AgentError, Precision, Preset};
+use crate::env::{EnvError, ObsMode};
 use crate::render::{GlChoice, RenderError};
 use crate::report::compare::{self, CompareError, Comparison};
-use crate::report::video::Video;
 use crate::train::rundir::{Checkpoint, read_config_file};
-use crate::train::{
-    Outcome, RunOptions, TrainConfig, TrainError, Trainer, run_episodes, stats_row,
-};
+use crate::train::{Outcome, RunOptions, TrainConfig, TrainError, Trainer, playback};
 
 /// A command's failure: bad input (exit code 2) or a runtime failure (exit code 1).
 #[derive(Debug, thiserror::Error)]
@@ -288,56 +285,6 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Find the run directory and checkpoint file of a `RUN_DIR|CHECKPOINT` argument.
-pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, PathBuf), CliError> {
-    if arg.is_dir() {
-        if !arg.join("config.toml").is_file() {
-            return Err(CliError::Input(format!(
-                "{} is not a run directory (no config.toml)",
-                arg.display()
-            )));
-        }
-        let ck = [which, Checkpoint::Latest]
-            .map(|c| arg.join("checkpoints").join(c.name()))
-            .into_iter()
-            .map(|d| d.join("agent.ckpt"))
-            .find(|p| p.is_file())
-            .ok_or_else(|| CliError::Input(format!("{} has no checkpoint", arg.display())))?;
-        return Ok((arg.to_path_buf(), ck));
-    }
-    if arg.is_file() {
-        // RUN/checkpoints/NAME/agent.ckpt or RUN/checkpoints/NAME/policy.safetensors
-        let run = arg
-            .ancestors()
-            .nth(3)
-            .filter(|r| r.join("config.toml").is_file())
-            .ok_or_else(|| {
-                CliError::Input(format!(
-                    "{} is not inside a run directory (RUN/checkpoints/NAME/agent.ckpt or policy.safetensors)",
-                    arg.display()
-                ))
-            })?;
-        return Ok((run.to_path_buf(), arg.to_path_buf()));
-    }
-    Err(CliError::Input(format!("{} does not exist", arg.display())))
-}
-
-fn load_agent(run: &Path, ck: &Path, cfg: &TrainConfig, env: &Env) -> Result<Agent, CliError> {
-    let device = parse_device(&cfg.device).map_err(input)?;
-    let shape = env.observation_spec();
-    let mut agent = Agent::new(&cfg.agent, shape, env.action_spec().dim, device, cfg.seed)
-        .map_err(|e| CliError::Input(format!("{}: {e}", run.display())))?;
-    // A policy file (RUN/checkpoints/NAME/policy.safetensors) holds the acting weights only,
-    // with or without its metadata (older runs); the run's config.toml builds the agent.
-    let loaded = if ck.file_name().is_some_and(|n| n == "policy.safetensors") {
-        crate::agent::policy_file::load_weights(&mut agent, ck)
-    } else {
-        agent.load(ck)
-    };
-    loaded.map_err(|e| CliError::Input(format!("cannot load checkpoint {}: {e}", ck.display())))?;
-    Ok(agent)
-}
-
 /// `ddpg-pixels eval` arguments (parsed by clap in `main.rs`).
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
@@ -362,100 +309,52 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
-/// The env step a checkpoint was saved at (its `info.json` or `trainer.json`), if recorded.
-fn checkpoint_step(ck: &Path) -> Option<u64> {
-    let dir = ck.parent()?;
-    ["info.json", "trainer.json"].iter().find_map(|f| {
-        let v: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(dir.join(f)).ok()?).ok()?;
-        v.get("step")?.as_u64()
-    })
-}
-
-/// Training episodes a run has begun, at most: from its latest checkpoint's loop state, and
-/// at least what its configured steps allow.
-fn training_episodes(run: &Path, cfg: &TrainConfig) -> u64 {
-    let per_episode = crate::env::make_task(&cfg.env.task)
-        .map(|t| t.episode_physics_steps() as u64)
-        .unwrap_or(1)
-        .max(1);
-    let saved = std::fs::read(run.join("checkpoints/latest/trainer.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-        .and_then(|v| v.get("episode")?.as_u64())
-        .unwrap_or(0);
-    (cfg.steps / per_episode + 1).max(saved + 1)
-}
-
-/// `ddpg-pixels eval`.
+/// `ddpg-pixels eval`: [`playback::evaluate`], printed.
 pub fn eval(o: &EvalArgs) -> Result<(), CliError> {
-    if o.episodes == 0 {
-        return Err(CliError::Input("--episodes must be at least 1".into()));
-    }
-    let (run, ck) = locate_checkpoint(&o.run, o.checkpoint)?;
-    let cfg = read_config_file(&run.join("config.toml"))?;
-    let mut env = Env::new(cfg.env.clone())?;
-    let mut agent = load_agent(&run, &ck, &cfg, &env)?;
-    let stem = run.join("videos").join("eval_cli");
-    if o.video {
-        std::fs::create_dir_all(run.join("videos"))?;
-    }
-    let (seeds, which) = match o.seed {
-        None => (
-            crate::train::eval_seeds(o.episodes),
-            "the training-time evaluation seeds".to_string(),
-        ),
-        Some(s) => (
-            crate::train::held_out_seeds(s, o.episodes, cfg.seed, training_episodes(&run, &cfg)),
-            format!("held-out seeds from --seed {s}"),
-        ),
-    };
-    let returns = run_episodes(
-        &mut env,
-        &mut agent,
-        &seeds,
-        o.video.then_some(cfg.video_size),
-        Some(&stem),
-        0,
-    )?;
-    let row = stats_row(0, &returns, 0.0);
-    let step = checkpoint_step(&ck);
+    let e = playback::evaluate(&o.run, o.checkpoint, o.episodes, o.seed, o.video)?;
+    let row = &e.stats;
     if o.json {
         let line = serde_json::json!({
-            "checkpoint": ck.display().to_string(),
-            "checkpoint_step": step,
+            "checkpoint": e.checkpoint.display().to_string(),
+            "checkpoint_step": e.checkpoint_step,
             "episodes": row.episodes,
             "mean": row.mean,
             "std": row.std,
             "min": row.min,
             "max": row.max,
-            "returns": returns,
-            "seeds": seeds,
+            "returns": e.returns,
+            "seeds": e.seeds,
             "seed": o.seed,
         });
         println!("{line}");
     } else {
         println!(
             "{}{}: {} episodes, return {:.1} +- {:.1} (min {:.1}, max {:.1})",
-            ck.display(),
-            step.map(|s| format!(" (env step {s})")).unwrap_or_default(),
+            e.checkpoint.display(),
+            e.checkpoint_step
+                .map(|s| format!(" (env step {s})"))
+                .unwrap_or_default(),
             row.episodes,
             row.mean,
             row.std,
             row.min,
             row.max
         );
+        let which = match o.seed {
+            None => "the training-time evaluation seeds".to_string(),
+            Some(s) => format!("held-out seeds from --seed {s}"),
+        };
         println!(
             "seeds: {which}: {}",
-            seeds
+            e.seeds
                 .iter()
                 .map(u64::to_string)
                 .collect::<Vec<_>>()
                 .join(", ")
         );
     }
-    if o.video {
-        let msg = format!("video: {}", stem.with_extension("gif").display());
+    if let Some(v) = &e.video {
+        let msg = format!("video: {}", v.display());
         if o.json {
             eprintln!("{msg}");
         } else {
@@ -490,89 +389,29 @@ pub struct RecordArgs {
     pub seed: u64,
 }
 
-/// `ddpg-pixels record`.
+/// `ddpg-pixels record`: [`playback::record`], a line per episode.
 pub fn record(r: &RecordArgs) -> Result<(), CliError> {
-    let (task, policy, episodes, size, out, seed) = (
-        r.task.as_str(),
-        r.policy.as_str(),
-        r.episodes,
-        r.size,
-        r.out.as_path(),
-        r.seed,
-    );
-    if episodes == 0 || size == 0 || size > crate::render::MAX_RENDER_SIZE {
-        return Err(CliError::Input(format!(
-            "--episodes must be >= 1 and --size in 1..={}",
-            crate::render::MAX_RENDER_SIZE
-        )));
-    }
-    crate::env::make_task(task).map_err(input)?;
-    let gl = GlChoice::resolve(r.gl).map_err(input)?;
-    let (mut env, mut agent) = if policy == "random" {
-        let env = Env::new(EnvConfig {
-            task: task.into(),
-            obs: ObsMode::State,
-            action_repeat: 1,
-            gl,
-            ..Default::default()
-        })?;
-        (env, None)
-    } else {
-        let (run, ck) = locate_checkpoint(Path::new(policy), Checkpoint::Best)?;
-        let mut cfg = read_config_file(&run.join("config.toml"))?;
-        if cfg.env.task != task {
-            return Err(CliError::Input(format!(
-                "{policy} was trained on '{}', not '{task}'",
-                cfg.env.task
-            )));
-        }
-        if gl != GlChoice::Auto {
-            cfg.env.gl = gl;
-        }
-        let env = Env::new(cfg.env.clone())?;
-        let agent = load_agent(&run, &ck, &cfg, &env)?;
-        (env, Some(agent))
+    let opts = playback::RecordOptions {
+        task: r.task.clone(),
+        policy: (r.policy != "random").then(|| PathBuf::from(&r.policy)),
+        episodes: r.episodes,
+        size: r.size,
+        out: r.out.clone(),
+        gl: r.gl,
+        seed: r.seed,
     };
-    std::fs::create_dir_all(out)
-        .map_err(|e| CliError::Runtime(format!("cannot create {}: {e}", out.display())))?;
-    let mut viewer = env.open_viewer(size, gl)?;
-    let mut rng = crate::replay::ReplayRng::new(seed);
-    for k in 0..episodes {
-        let mut video = Video::new(
-            size as u32,
-            size as u32,
-            10 * env.config().action_repeat as u32,
-        );
-        let mut ts = env.reset(Some(seed + k as u64))?;
-        let mut ret = 0.0;
-        video.push(viewer.render(env.physics_mut())?);
-        while !ts.last {
-            let a = match agent.as_mut() {
-                Some(ag) => ag.act(ts.observation.view(), false, 0)?,
-                None => (0..env.action_spec().dim)
-                    .map(|_| rand::Rng::random_range(&mut rng, -1.0f32..1.0))
-                    .collect(),
-            };
-            ts = env.step(&a)?;
-            ret += ts.reward;
-            video.push(viewer.render(env.physics_mut())?);
-        }
-        let stem = out.join(format!(
-            "{task}_{}_ep{k}",
-            if agent.is_some() { "policy" } else { "random" }
-        ));
-        let files = video
-            .save(&stem)
-            .map_err(|e| CliError::Runtime(format!("cannot write {}: {e}", stem.display())))?;
+    playback::record(&opts, |rec| {
         println!(
-            "episode {k}: return {ret:.1}; {}",
-            files
+            "episode {}: return {:.1}; {}",
+            rec.episode,
+            rec.ret,
+            rec.files
                 .iter()
                 .map(|f| f.display().to_string())
                 .collect::<Vec<_>>()
                 .join(", ")
         );
-    }
+    })?;
     Ok(())
 }
 
@@ -606,4 +445,30 @@ pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
     print!("{}", report.markdown);
     println!("plot: {}", report.png.display());
     Ok(())
+}
+
+/// `ddpg-pixels tasks`: one line per registered task with its action and state sizes and
+/// default action repeats (pixels / state).
+pub fn tasks_table() -> String {
+    let mut out = format!(
+        "{:<24} {:>6} {:>5} {:>14}  about\n",
+        "task", "action", "state", "repeat pix/st"
+    );
+    for (name, make, about) in crate::env::TASKS {
+        let t = make();
+        // The action size is the model's actuator count ("?" if the model is missing).
+        let nu = crate::env::load_model(t.model())
+            .map(|m| m.ffi().nu.to_string())
+            .unwrap_or_else(|_| "?".into());
+        let repeat = format!(
+            "{} / {}",
+            t.default_action_repeat(true),
+            t.default_action_repeat(false)
+        );
+        out += &format!(
+            "{name:<24} {nu:>6} {:>5} {repeat:>14}  {about}\n",
+            t.state_dim()
+        );
+    }
+    out
 }

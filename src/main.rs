@@ -49,26 +49,7 @@ fn main() -> ExitCode {
         Command::Sweep(a) => ddpg_pixels::sweep::run(&a).map_err(cli::CliError::from),
         Command::Trace(a) => ddpg_pixels::trace::run(&a),
         Command::Tasks => {
-            println!(
-                "{:<24} {:>6} {:>5} {:>14}  about",
-                "task", "action", "state", "repeat pix/st"
-            );
-            for (name, make, about) in ddpg_pixels::env::TASKS {
-                let t = make();
-                // The action size is the model's actuator count ("?" if the model is missing).
-                let nu = ddpg_pixels::env::load_model(t.model())
-                    .map(|m| m.ffi().nu.to_string())
-                    .unwrap_or_else(|_| "?".into());
-                let repeat = format!(
-                    "{} / {}",
-                    t.default_action_repeat(true),
-                    t.default_action_repeat(false)
-                );
-                println!(
-                    "{name:<24} {nu:>6} {:>5} {repeat:>14}  {about}",
-                    t.state_dim()
-                );
-            }
+            print!("{}", cli::tasks_table());
             Ok(())
         }
         Command::Doctor => {

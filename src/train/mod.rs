@@ -4,6 +4,7 @@
 
 pub mod config;
 mod parallel;
+pub mod playback;
 pub mod rundir;
 
 use std::io::IsTerminal;

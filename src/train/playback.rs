@@ -1,0 +1,272 @@
+//! Running a saved policy outside training: finding a run's checkpoint, rebuilding its agent
+//! from the run's `config.toml`, evaluating it on the training-time evaluation seeds or on
+//! held-out ones, and recording rollout videos at a viewing size.
+
+use std::path::{Path, PathBuf};
+
+use crate::agent::{Agent, parse_device};
+use crate::env::{Env, EnvConfig, ObsMode};
+use crate::render::GlChoice;
+use crate::report::EvalRow;
+use crate::report::video::Video;
+use crate::train::rundir::{Checkpoint, read_config_file};
+use crate::train::{TrainConfig, TrainError, eval_seeds, held_out_seeds, run_episodes, stats_row};
+
+/// The run directory and checkpoint file of a `RUN_DIR|CHECKPOINT` argument: a run
+/// directory's `which` checkpoint (or its latest when it has no `which`), or a checkpoint
+/// file inside a run (`RUN/checkpoints/NAME/agent.ckpt` or `policy.safetensors`).
+pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, PathBuf), TrainError> {
+    let input = |m: String| TrainError::Input(m);
+    if arg.is_dir() {
+        if !arg.join("config.toml").is_file() {
+            return Err(input(format!(
+                "{} is not a run directory (no config.toml)",
+                arg.display()
+            )));
+        }
+        let ck = [which, Checkpoint::Latest]
+            .map(|c| arg.join("checkpoints").join(c.name()))
+            .into_iter()
+            .map(|d| d.join("agent.ckpt"))
+            .find(|p| p.is_file())
+            .ok_or_else(|| input(format!("{} has no checkpoint", arg.display())))?;
+        return Ok((arg.to_path_buf(), ck));
+    }
+    if arg.is_file() {
+        let run = arg
+            .ancestors()
+            .nth(3)
+            .filter(|r| r.join("config.toml").is_file())
+            .ok_or_else(|| {
+                input(format!(
+                    "{} is not inside a run directory (RUN/checkpoints/NAME/agent.ckpt or policy.safetensors)",
+                    arg.display()
+                ))
+            })?;
+        return Ok((run.to_path_buf(), arg.to_path_buf()));
+    }
+    Err(input(format!("{} does not exist", arg.display())))
+}
+
+/// The agent of run `run` (built from `cfg`, for `env`) with the weights of checkpoint `ck`:
+/// a whole agent checkpoint, or a policy file (acting weights only, with or without its
+/// metadata, as older runs wrote it).
+pub fn load_agent(
+    run: &Path,
+    ck: &Path,
+    cfg: &TrainConfig,
+    env: &Env,
+) -> Result<Agent, TrainError> {
+    let device = parse_device(&cfg.device).map_err(|e| TrainError::Input(e.to_string()))?;
+    let mut agent = Agent::new(
+        &cfg.agent,
+        env.observation_spec(),
+        env.action_spec().dim,
+        device,
+        cfg.seed,
+    )
+    .map_err(|e| TrainError::Input(format!("{}: {e}", run.display())))?;
+    let loaded = if ck.file_name().is_some_and(|n| n == "policy.safetensors") {
+        crate::agent::policy_file::load_weights(&mut agent, ck)
+    } else {
+        agent.load(ck)
+    };
+    loaded
+        .map_err(|e| TrainError::Input(format!("cannot load checkpoint {}: {e}", ck.display())))?;
+    Ok(agent)
+}
+
+/// The env step a checkpoint was saved at (its `info.json` or `trainer.json`), if recorded.
+pub fn checkpoint_step(ck: &Path) -> Option<u64> {
+    let dir = ck.parent()?;
+    ["info.json", "trainer.json"].iter().find_map(|f| {
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join(f)).ok()?).ok()?;
+        v.get("step")?.as_u64()
+    })
+}
+
+/// Training episodes a run has begun, at most: from its latest checkpoint's loop state, and
+/// at least what its configured steps allow.
+fn training_episodes(run: &Path, cfg: &TrainConfig) -> u64 {
+    let per_episode = crate::env::make_task(&cfg.env.task)
+        .map(|t| t.episode_physics_steps() as u64)
+        .unwrap_or(1)
+        .max(1);
+    let saved = std::fs::read(run.join("checkpoints/latest/trainer.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|v| v.get("episode")?.as_u64())
+        .unwrap_or(0);
+    (cfg.steps / per_episode + 1).max(saved + 1)
+}
+
+/// What [`evaluate`] ran and found.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    /// The checkpoint file evaluated.
+    pub checkpoint: PathBuf,
+    /// The env step it was saved at, if recorded.
+    pub checkpoint_step: Option<u64>,
+    /// The episodes' seeds, in order.
+    pub seeds: Vec<u64>,
+    /// The episodes' returns, in order.
+    pub returns: Vec<f64>,
+    /// Mean, std, min and max of the returns.
+    pub stats: EvalRow,
+    /// The video of the first episode (`RUN/videos/eval_cli.gif`), when asked for.
+    pub video: Option<PathBuf>,
+}
+
+/// Runs the deterministic policy of `arg` (see [`locate_checkpoint`]) for `episodes`
+/// episodes: without `seed`, on the training-time evaluation's seeds, so the mean equals that
+/// checkpoint's evaluation row in metrics.csv; with `seed`, on held-out episodes seeded from
+/// it, apart from the training episodes and the evaluation seeds. With `video`, the first
+/// episode is also written to `RUN/videos/eval_cli.gif`.
+pub fn evaluate(
+    arg: &Path,
+    which: Checkpoint,
+    episodes: usize,
+    seed: Option<u64>,
+    video: bool,
+) -> Result<Evaluation, TrainError> {
+    if episodes == 0 {
+        return Err(TrainError::Input("--episodes must be at least 1".into()));
+    }
+    let (run, ck) = locate_checkpoint(arg, which)?;
+    let cfg = read_config_file(&run.join("config.toml"))?;
+    let mut env = Env::new(cfg.env.clone())?;
+    let mut agent = load_agent(&run, &ck, &cfg, &env)?;
+    let videos = run.join("videos");
+    if video {
+        std::fs::create_dir_all(&videos).map_err(|e| TrainError::io(&videos, e))?;
+    }
+    let stem = videos.join("eval_cli");
+    let seeds = match seed {
+        None => eval_seeds(episodes),
+        Some(s) => held_out_seeds(s, episodes, cfg.seed, training_episodes(&run, &cfg)),
+    };
+    let returns = run_episodes(
+        &mut env,
+        &mut agent,
+        &seeds,
+        video.then_some(cfg.video_size),
+        Some(&stem),
+        0,
+    )?;
+    Ok(Evaluation {
+        checkpoint_step: checkpoint_step(&ck),
+        checkpoint: ck,
+        stats: stats_row(0, &returns, 0.0),
+        seeds,
+        returns,
+        video: video.then(|| stem.with_extension("gif")),
+    })
+}
+
+/// What [`record`] records.
+#[derive(Debug, Clone)]
+pub struct RecordOptions {
+    /// The task.
+    pub task: String,
+    /// A run directory or checkpoint file whose `best` policy acts; `None`: uniform random
+    /// actions.
+    pub policy: Option<PathBuf>,
+    /// Episodes to record.
+    pub episodes: usize,
+    /// Video side in pixels (the agent still sees its own image size).
+    pub size: usize,
+    /// Output directory.
+    pub out: PathBuf,
+    /// GL back end (`None`: `$MUJOCO_GL`, else the run's or the automatic choice).
+    pub gl: Option<GlChoice>,
+    /// Seed of the first episode (episode k uses seed + k).
+    pub seed: u64,
+}
+
+/// One recorded episode.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    /// Its index.
+    pub episode: usize,
+    /// Its return.
+    pub ret: f64,
+    /// The video files written (GIF, and MP4 where ffmpeg is on PATH).
+    pub files: Vec<PathBuf>,
+}
+
+/// Records `o.episodes` episodes of a policy (or of random actions) to
+/// `OUT/TASK_{policy|random}_epK.gif`, calling `done` after each.
+pub fn record(o: &RecordOptions, mut done: impl FnMut(&Recording)) -> Result<(), TrainError> {
+    if o.episodes == 0 || o.size == 0 || o.size > crate::render::MAX_RENDER_SIZE {
+        return Err(TrainError::Input(format!(
+            "--episodes must be >= 1 and --size in 1..={}",
+            crate::render::MAX_RENDER_SIZE
+        )));
+    }
+    let task = o.task.as_str();
+    crate::env::make_task(task)?;
+    let gl = GlChoice::resolve(o.gl).map_err(|e| TrainError::Input(e.to_string()))?;
+    let (mut env, mut agent) = match &o.policy {
+        None => {
+            let env = Env::new(EnvConfig {
+                task: task.into(),
+                obs: ObsMode::State,
+                action_repeat: 1,
+                gl,
+                ..Default::default()
+            })?;
+            (env, None)
+        }
+        Some(policy) => {
+            let (run, ck) = locate_checkpoint(policy, Checkpoint::Best)?;
+            let mut cfg = read_config_file(&run.join("config.toml"))?;
+            if cfg.env.task != task {
+                return Err(TrainError::Input(format!(
+                    "{} was trained on '{}', not '{task}'",
+                    policy.display(),
+                    cfg.env.task
+                )));
+            }
+            if gl != GlChoice::Auto {
+                cfg.env.gl = gl;
+            }
+            let env = Env::new(cfg.env.clone())?;
+            let agent = load_agent(&run, &ck, &cfg, &env)?;
+            (env, Some(agent))
+        }
+    };
+    std::fs::create_dir_all(&o.out).map_err(|e| TrainError::io(&o.out, e))?;
+    let render_failed = |e: crate::render::RenderError| TrainError::Env(e.into());
+    let mut viewer = env.open_viewer(o.size, gl).map_err(render_failed)?;
+    let mut rng = crate::replay::ReplayRng::new(o.seed);
+    for k in 0..o.episodes {
+        let side = o.size as u32;
+        let mut video = Video::new(side, side, 10 * env.config().action_repeat as u32);
+        let mut ts = env.reset(Some(o.seed + k as u64))?;
+        let mut ret = 0.0;
+        video.push(viewer.render(env.physics_mut()).map_err(render_failed)?);
+        while !ts.last {
+            let a = match agent.as_mut() {
+                Some(ag) => ag.act(ts.observation.view(), false, 0)?,
+                None => (0..env.action_spec().dim)
+                    .map(|_| rand::Rng::random_range(&mut rng, -1.0f32..1.0))
+                    .collect(),
+            };
+            ts = env.step(&a)?;
+            ret += ts.reward;
+            video.push(viewer.render(env.physics_mut()).map_err(render_failed)?);
+        }
+        let which = if agent.is_some() { "policy" } else { "random" };
+        let stem = o.out.join(format!("{task}_{which}_ep{k}"));
+        let files = video
+            .save(&stem)
+            .map_err(|e| TrainError::io(&stem.with_extension("gif"), e))?;
+        done(&Recording {
+            episode: k,
+            ret,
+            files,
+        });
+    }
+    Ok(())
+}
