@@ -46,6 +46,12 @@ pub struct TraceOptions {
     pub quality: RenderQuality,
     /// Output directory (created).
     pub out: PathBuf,
+    /// Start state to set after the seeded reset (`qpos`, `qvel`; empty: the reset's own), so
+    /// that a trace can begin where a task's reward terms are reached (a pendulum upright, a
+    /// finger spinning, a ball in the cup).
+    pub start_qpos: Vec<f64>,
+    /// See [`TraceOptions::start_qpos`].
+    pub start_qvel: Vec<f64>,
 }
 
 #[derive(Serialize)]
@@ -149,6 +155,21 @@ pub fn write_trace(opts: &TraceOptions) -> Result<usize, TraceError> {
         .filter(|&s| s <= steps)
         .collect();
     env.reset(Some(opts.seed))?;
+    if !opts.start_qpos.is_empty() || !opts.start_qvel.is_empty() {
+        let or_reset = |given: &[f64], reset: &[f64]| {
+            if given.is_empty() {
+                reset.to_vec()
+            } else {
+                given.to_vec()
+            }
+        };
+        let qpos = or_reset(&opts.start_qpos, env.qpos());
+        let qvel = or_reset(&opts.start_qvel, env.qvel());
+        env.set_state(&qpos, &qvel).map_err(|e| match e {
+            EnvError::BadConfig(m) => TraceError::Bad(format!("--qpos/--qvel: {m}")),
+            other => TraceError::Env(other),
+        })?;
+    }
     let mut obs = Vec::new();
     let frame = |env: &mut Env, step: usize| -> Result<(), TraceError> {
         if frame_steps.contains(&step) {
@@ -199,7 +220,10 @@ pub fn write_trace(opts: &TraceOptions) -> Result<usize, TraceError> {
         t.reward.push(ts.reward);
         frame(&mut env, step)?;
     }
-    let json = serde_json::to_vec(&t).map_err(|e| TraceError::Bad(e.to_string()))?;
+    let json = serde_json::to_vec(&t).map_err(|e| TraceError::Io {
+        path: opts.out.join("trace.json"),
+        err: e.into(),
+    })?;
     write(&opts.out.join("trace.json"), &json)?;
     Ok(steps)
 }
@@ -228,6 +252,13 @@ pub struct TraceArgs {
     /// Render look: dmc (dm_control's) or cheap.
     #[arg(long, default_value = "dmc")]
     pub quality: RenderQuality,
+    /// Start from these joint positions (comma-separated, all of the model's qpos) instead
+    /// of the reset's; the reset still seeds the rest of the episode (e.g. a target).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub qpos: Vec<f64>,
+    /// Start from these joint velocities (comma-separated, all of the model's qvel).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub qvel: Vec<f64>,
 }
 
 /// Run `trace` and print where it went.
@@ -242,6 +273,8 @@ pub fn run(args: &TraceArgs) -> Result<(), crate::cli::CliError> {
         gl: GlChoice::resolve(args.gl).map_err(|e| CliError::Input(e.to_string()))?,
         quality: args.quality,
         out: args.out.clone(),
+        start_qpos: args.qpos.clone(),
+        start_qvel: args.qvel.clone(),
     };
     let n = write_trace(&opts).map_err(|e| match e {
         TraceError::Bad(m) => CliError::Input(m),

@@ -1168,4 +1168,38 @@ fn trace_writes_the_states_the_env_goes_through() {
         out2.to_str().unwrap(),
     ]);
     assert_exit(&o, 2, &["--steps must be at least 1"]);
+
+    // A given start state replaces the reset's: the pole upright and still (cartpole's qpos
+    // is cart position, pole angle), so the first reward is the upright one; a wrong length
+    // is refused.
+    let o = run(&[
+        "trace",
+        "cartpole_swingup",
+        "--steps",
+        "1",
+        "--frames",
+        "0",
+        "--qpos",
+        "0.1,0",
+        "--qvel",
+        "0,0",
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert_exit(&o, 0, &[]);
+    let up: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out2.join("trace.json")).unwrap()).unwrap();
+    assert_eq!(up["start"]["qpos"], serde_json::json!([0.1, 0.0]));
+    assert_eq!(up["start"]["qvel"], serde_json::json!([0.0, 0.0]));
+    let r0 = up["reward"][0].as_f64().unwrap();
+    assert!(r0 > 0.9, "upright start, reward {r0}");
+    let o = run(&[
+        "trace",
+        "cartpole_swingup",
+        "--qpos",
+        "0,0,0",
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert_exit(&o, 2, &["--qpos/--qvel", "2 qpos"]);
 }
