@@ -1203,3 +1203,52 @@ fn trace_writes_the_states_the_env_goes_through() {
     ]);
     assert_exit(&o, 2, &["--qpos/--qvel", "2 qpos"]);
 }
+
+/// At the default `threads = 0` a run gives its libtorch threads up to other processes: with
+/// a busy process on every core it updates with one thread (summary.json's `threads` range).
+#[test]
+fn a_busy_machine_takes_threads_away() {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let mut spinners: Vec<std::process::Child> = (0..cores)
+        .map(|_| {
+            std::process::Command::new("sh")
+                .args(["-c", "while :; do :; done"])
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let o = run(&[
+        "train",
+        "cartpole_balance",
+        "--obs",
+        "state",
+        "--steps",
+        "2500",
+        "--out",
+        dir.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "eval_every=2500",
+        "--set",
+        "eval_episodes=1",
+        "--set",
+        "video_every=0",
+        "--set",
+        "agent.batch_size=32",
+    ]);
+    for c in &mut spinners {
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+    assert_exit(&o, 0, &["done: 2500 env steps"]);
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let (lo, hi) = (
+        s["threads"][0].as_u64().unwrap(),
+        s["threads"][1].as_u64().unwrap(),
+    );
+    assert_eq!(lo, 1, "{s}");
+    assert!(hi >= lo && hi as usize <= cores.max(1), "{s}");
+}

@@ -130,6 +130,11 @@ pub struct Summary {
     pub precision: Option<String>,
     /// GL back end used for observations (pixels).
     pub gl: Option<String>,
+    /// The fewest and most libtorch threads the updates of this process ran with (they
+    /// differ at `threads = 0` when other processes took cores; a resumed run reports its
+    /// last process); absent in summaries written before it was recorded.
+    #[serde(default)]
+    pub threads: Option<(usize, usize)>,
 }
 
 /// Seed of training episode `i` of a run seeded `seed` (splitmix64 of both).
@@ -248,6 +253,8 @@ pub struct Trainer {
     process_start: Instant,
     // at `threads = 0` on the CPU: the libtorch thread count follows the cores left free
     share: Option<crate::hw::CoreShare>,
+    // the fewest and most threads an update ran with, in this process
+    threads_seen: Option<(usize, usize)>,
 }
 
 impl Trainer {
@@ -411,6 +418,7 @@ impl Trainer {
             ep_start: (Instant::now(), 0),
             process_start: Instant::now(),
             share,
+            threads_seen: None,
         })
     }
 
@@ -564,6 +572,11 @@ impl Trainer {
         if step < self.cfg.agent.warmup_steps || self.replay.len() < self.cfg.agent.batch_size {
             return Ok(());
         }
+        let n = tch::get_num_threads().max(1) as usize;
+        self.threads_seen = Some(match self.threads_seen {
+            Some((lo, hi)) => (lo.min(n), hi.max(n)),
+            None => (n, n),
+        });
         for _ in 0..self.cfg.updates_per_step {
             let t = Instant::now();
             self.replay.sample(&mut self.rng, &mut self.batch)?;
@@ -813,6 +826,7 @@ impl Trainer {
                 .to_string(),
             ),
             gl: self.env.backend().map(|b| b.name().to_string()),
+            threads: self.threads_seen,
         };
         rundir::write_atomic(
             &self.dir.path.join("summary.json"),
