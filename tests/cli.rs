@@ -1219,25 +1219,31 @@ fn a_busy_machine_takes_threads_away() {
         .collect();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
-    let o = run(&[
-        "train",
-        "cartpole_balance",
-        "--obs",
-        "state",
-        "--steps",
-        "2500",
-        "--out",
-        dir.to_str().unwrap(),
-        "--quiet",
-        "--set",
-        "eval_every=2500",
-        "--set",
-        "eval_episodes=1",
-        "--set",
-        "video_every=0",
-        "--set",
-        "agent.batch_size=32",
-    ]);
+    // Without the harness's one-thread setting: libtorch's own default, one thread per core.
+    let o = bin()
+        .env_remove("OMP_NUM_THREADS")
+        .env_remove("OMP_WAIT_POLICY")
+        .args([
+            "train",
+            "cartpole_balance",
+            "--obs",
+            "state",
+            "--steps",
+            "2500",
+            "--out",
+            dir.to_str().unwrap(),
+            "--quiet",
+            "--set",
+            "eval_every=2500",
+            "--set",
+            "eval_episodes=1",
+            "--set",
+            "video_every=0",
+            "--set",
+            "agent.batch_size=32",
+        ])
+        .output()
+        .expect("binary runs");
     for c in &mut spinners {
         let _ = c.kill();
         let _ = c.wait();
