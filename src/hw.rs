@@ -284,33 +284,7 @@ mod tests {
         assert_eq!(parse_own_ticks("garbage"), None);
     }
 
-    /// Other processes that keep every allowed core busy leave one thread (of as many as
-    /// there are cores).
-    #[test]
-    fn busy_cores_take_threads_away() {
-        let cpus = allowed_cpus().expect("affinity readable");
-        if cpus.len() < 2 {
-            return;
-        }
-        let mut spinners: Vec<std::process::Child> = cpus
-            .iter()
-            .map(|_| {
-                std::process::Command::new("sh")
-                    .args(["-c", "while :; do :; done"])
-                    .spawn()
-                    .unwrap()
-            })
-            .collect();
-        let mut s = CoreShare::new(cpus.len()).unwrap();
-        std::thread::sleep(std::time::Duration::from_secs_f64(SHARE_PERIOD_S + 0.5));
-        let n = s.poll();
-        for c in &mut spinners {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        assert_eq!(n, Some(1), "{} cores all busy elsewhere", cpus.len());
-    }
-
+    /// (That busy cores take threads away is tested on the binary, in tests/cli.rs.)
     #[test]
     fn this_process_can_be_polled() {
         let mut s = CoreShare::new(4).expect("/proc readable");
