@@ -3,6 +3,7 @@
 //! (`env_tasks`) one rendered agent step at 64x64 with action repeat 1 (one control step and
 //! one render of the pixel camera, EGL, cheap look: the unit of
 //! `shared/peers/dmc_env_fps.py --domain D --task T --fast-visuals`).
+//! (`env_tasks_physics`) the same control steps with state observations and no render.
 //! Run: `cargo bench --bench env` (one core: the env is single-threaded); one task:
 //! `cargo bench --bench env -- env_tasks/walker_walk`.
 
@@ -85,10 +86,19 @@ const TASKS: [&str; 7] = [
 ];
 
 fn task_benches(c: &mut Criterion) {
-    let mut g = c.benchmark_group("env_tasks");
+    task_group(c, "env_tasks", ObsMode::Pixels);
+    // The same control steps without the render: what of a rendered step is physics.
+    task_group(c, "env_tasks_physics", ObsMode::State);
+}
+
+/// One control step (action repeat 1) of each task with `obs` observations; pixels render
+/// camera 0 at 64x64 through EGL in the cheap look.
+fn task_group(c: &mut Criterion, name: &str, obs: ObsMode) {
+    let mut g = c.benchmark_group(name);
     for task in TASKS {
         let mut env = Env::new(EnvConfig {
             task: task.into(),
+            obs,
             action_repeat: 1,
             gl: GlChoice::Egl,
             quality: RenderQuality::Cheap,
