@@ -899,21 +899,14 @@ fn default_threads(jobs: usize) -> usize {
     (cores / jobs.max(1)).max(1)
 }
 
-/// A `train` command. The runs share the cores through their thread counts (the spec's, or
-/// [`default_threads`]), not through the OpenMP wait policy: a passive wait halves a small
-/// network's speed when its run has the cores to itself (docs/benchmarks.md), and the
-/// environment's own setting passes through.
-fn train_command(exe: &Path, args: &[String]) -> Command {
-    let mut c = Command::new(exe);
-    c.args(args);
-    c
-}
-
-/// A child `train` command: [`train_command`] with no stdin and its own process group (so that
-/// a terminal's Ctrl-C reaches it only through the sweep).
+/// A child `train` command: no stdin and its own process group (so that a terminal's Ctrl-C
+/// reaches it only through the sweep). The runs share the cores through their thread counts
+/// (the spec's, or [`default_threads`]), not through the OpenMP wait policy: a passive wait
+/// halves a small network's speed when its run has the cores to itself (docs/benchmarks.md),
+/// and the environment's own setting passes through.
 fn child_command(exe: &Path, args: &[String]) -> Command {
-    let mut c = train_command(exe, args);
-    c.stdin(Stdio::null()).process_group(0);
+    let mut c = Command::new(exe);
+    c.args(args).stdin(Stdio::null()).process_group(0);
     c
 }
 
@@ -1295,7 +1288,7 @@ pub fn run_index(
         run.name,
         std::process::id()
     );
-    let e = train_command(exe, &args).exec();
+    let e = Command::new(exe).args(&args).exec();
     Err(SweepError::Runtime(format!(
         "cannot start {}: {e}",
         exe.display()
