@@ -424,10 +424,10 @@ pub struct CompareArgs {
     /// Env steps at which to report returns (comma-separated).
     #[arg(long, default_value = "50000,100000", value_delimiter = ',')]
     pub at: Vec<u64>,
-    /// A CSV of published curves to plot beside ours (columns agent,frame,episode_reward), e.g. results/anchors/drqv2_cartpole_swingup.csv.
+    /// Published curves to report and plot beside ours: a CSV (columns agent, frame, episode_reward, optionally task and seed) or a folder of them, e.g. results/anchors/. Repeatable. A CSV with a task column stands beside that task's runs only.
     #[arg(long)]
-    pub anchor: Option<PathBuf>,
-    /// Where to write compare.png, compare.md and curves.csv (per seed: env step, eval return).
+    pub anchor: Vec<PathBuf>,
+    /// Where to write compare.md, curves.csv (per seed: env step, eval return) and the plots: compare.png, or compare_TASK.png per task for runs of several tasks.
     #[arg(long, default_value = ".")]
     pub out: PathBuf,
 }
@@ -441,9 +441,15 @@ pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
         loaded.push((run, cfg));
     }
     let cmp = Comparison::of_runs(loaded)?;
-    let report = compare::write_report(&cmp, &a.at, a.anchor.as_deref(), &a.out)?;
+    let mut anchors = Vec::new();
+    for p in &a.anchor {
+        anchors.extend(compare::read_anchors(p)?);
+    }
+    let report = compare::write_report(&cmp, &a.at, &anchors, &a.out)?;
     print!("{}", report.markdown);
-    println!("plot: {}", report.png.display());
+    for png in &report.pngs {
+        println!("plot: {}", png.display());
+    }
     Ok(())
 }
 

@@ -35,6 +35,8 @@ pub struct Group {
     pub label: String,
     /// The runs' task.
     pub task: String,
+    /// What was trained, without the task: "pixels / default", "state / default (...)".
+    pub setting: String,
     /// (seed, run dir, eval rows, summary).
     pub runs: Vec<(u64, PathBuf, Vec<EvalRow>, Option<Summary>)>,
 }
@@ -70,16 +72,18 @@ impl Comparison {
             let summary: Option<Summary> = std::fs::read(run.join("summary.json"))
                 .ok()
                 .and_then(|b| serde_json::from_slice(&b).ok());
+            let setting = group_label(&cfg);
             let label = if tasks.len() > 1 {
-                format!("{}: {}", cfg.env.task, group_label(&cfg))
+                format!("{}: {setting}", cfg.env.task)
             } else {
-                group_label(&cfg)
+                setting.clone()
             };
             groups
                 .entry(label.clone())
                 .or_insert_with(|| Group {
                     label,
                     task: cfg.env.task.clone(),
+                    setting,
                     runs: vec![],
                 })
                 .runs
@@ -89,33 +93,129 @@ impl Comparison {
     }
 
     /// The markdown report: per group, the scores at each step of `at` and the runs' mean
-    /// speed and memory, then a note on the statistics. With runs of several tasks, one table
-    /// per task under a `### TASK` heading.
-    pub fn markdown(&self, at: &[u64]) -> String {
+    /// speed and memory, with a row per published agent of `anchors` on the same task, then a
+    /// note on the statistics. With runs of several tasks, first one overview table per step
+    /// (a row per task, a column per setting and per published agent, and the IQM over tasks),
+    /// then one table per task under a `### TASK` heading.
+    pub fn markdown(&self, at: &[u64], anchors: &[Anchor]) -> String {
         let mut md = String::new();
         if self.tasks.len() > 1 {
+            for &step in at {
+                md.push_str(&self.overview(step, anchors));
+                md.push('\n');
+            }
             for task in &self.tasks {
                 md.push_str(&format!("### {task}\n\n"));
                 let groups: Vec<&Group> =
                     self.groups.values().filter(|g| &g.task == task).collect();
-                md.push_str(&self.table(&groups, at, &format!("{task}: ")));
+                md.push_str(&self.table(&groups, task, at, anchors, &format!("{task}: ")));
                 md.push('\n');
             }
         } else {
             let groups: Vec<&Group> = self.groups.values().collect();
-            md.push_str(&self.table(&groups, at, ""));
+            let task = self.tasks.iter().next().map(String::as_str).unwrap_or("");
+            md.push_str(&self.table(&groups, task, at, anchors, ""));
         }
         md.push_str(&format!(
             "\nstd: the sample standard deviation over seeds (n - 1). IQM: the mean of the middle \
              50% of the seeds' scores (the mean below 4 seeds); its 95% interval is the percentile \
-             interval of {} stratified bootstrap resamples of the seeds (rliable).\n",
+             interval of {} stratified bootstrap resamples of the seeds (rliable). Over tasks, the \
+             IQM pools every seed of every task and resamples the seeds within each task. \
+             Published rows: the seeds of the anchor CSV at the same env step.\n",
             stats::BOOTSTRAP_REPS
         ));
         md
     }
 
-    /// One markdown table of `groups`, their labels without `prefix`.
-    fn table(&self, groups: &[&Group], at: &[u64], prefix: &str) -> String {
+    /// The overview at one step: a row per task, a column per setting (group label without
+    /// its task) and per published agent with rows for the runs' tasks; the last row is the IQM
+    /// over the tasks each column has.
+    fn overview(&self, step: u64, anchors: &[Anchor]) -> String {
+        let settings: BTreeSet<&str> = self.groups.values().map(|g| g.setting.as_str()).collect();
+        let agents: BTreeSet<&str> = anchors
+            .iter()
+            .filter(|a| self.tasks.iter().any(|t| a.applies_to(t)))
+            .map(|a| a.agent.as_str())
+            .collect();
+        let mut md = format!(
+            "### Return at {}k env steps: mean ± std (seeds)\n\n| task |",
+            step / 1000
+        );
+        for s in &settings {
+            md.push_str(&format!(" ours: {s} |"));
+        }
+        for a in &agents {
+            md.push_str(&format!(" {a} (published) |"));
+        }
+        md.push_str("\n|---|");
+        for _ in 0..settings.len() + agents.len() {
+            md.push_str("---|");
+        }
+        md.push('\n');
+        let ncols = settings.len() + agents.len();
+        let mut strata: Vec<Vec<Vec<f64>>> = vec![Vec::new(); ncols];
+        for task in &self.tasks {
+            md.push_str(&format!("| {task} |"));
+            let ours = settings.iter().map(|s| {
+                self.groups
+                    .values()
+                    .find(|g| &g.task == task && g.setting == *s)
+                    .and_then(|g| value_at(g, step))
+            });
+            let published = agents.iter().map(|ag| {
+                anchors
+                    .iter()
+                    .find(|a| a.agent == *ag && a.applies_to(task))
+                    .and_then(|a| a.value_at(step))
+            });
+            for (col, v) in ours.chain(published).enumerate() {
+                match v {
+                    Some(v) => {
+                        md.push_str(&format!(
+                            " {:.0} ± {:.0} ({}) |",
+                            v.mean,
+                            v.std,
+                            v.values.len()
+                        ));
+                        strata[col].push(v.values);
+                    }
+                    None => md.push_str(" - |"),
+                }
+            }
+            md.push('\n');
+        }
+        md.push_str("| IQM over tasks [95% CI] |");
+        for s in &strata {
+            match stats::iqm_ci95(s) {
+                Some((lo, hi)) => {
+                    let pooled: Vec<f64> = s.iter().flatten().copied().collect();
+                    md.push_str(&format!(
+                        " {:.0} [{lo:.0}, {hi:.0}] ({}) |",
+                        stats::iqm(&pooled),
+                        if s.len() == 1 {
+                            "1 task".to_string()
+                        } else {
+                            format!("{} tasks", s.len())
+                        }
+                    ));
+                }
+                None => md.push_str(" - |"),
+            }
+        }
+        md.push('\n');
+        md
+    }
+
+    /// One markdown table of `groups` (their labels without `prefix`), then the published
+    /// agents of `anchors` on `task`.
+    fn table(
+        &self,
+        groups: &[&Group],
+        task: &str,
+        at: &[u64],
+        anchors: &[Anchor],
+        prefix: &str,
+    ) -> String {
         let mut md = String::new();
         md.push_str("| runs | seeds |");
         for s in at {
@@ -132,26 +232,27 @@ impl Comparison {
         let mean = |xs: Vec<f64>| (!xs.is_empty()).then(|| stats::mean(&xs));
         let fmt =
             |v: Option<f64>, p: usize| v.map(|v| format!("{v:.p$}")).unwrap_or_else(|| "-".into());
+        let cells = |v: Option<stats::Summary>| match v {
+            Some(v) => format!(
+                " {:.0} ± {:.0} ({}) | {:.0} [{:.0}, {:.0}] |",
+                v.mean,
+                v.std,
+                v.values
+                    .iter()
+                    .map(|x| format!("{x:.0}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                v.iqm,
+                v.iqm_ci.0,
+                v.iqm_ci.1
+            ),
+            None => " - | - |".into(),
+        };
         for g in groups {
             let label = g.label.strip_prefix(prefix).unwrap_or(&g.label);
             md.push_str(&format!("| {} | {} |", label, g.runs.len()));
             for &s in at {
-                md.push_str(&match value_at(g, s) {
-                    Some(v) => format!(
-                        " {:.0} ± {:.0} ({}) | {:.0} [{:.0}, {:.0}] |",
-                        v.mean,
-                        v.std,
-                        v.values
-                            .iter()
-                            .map(|x| format!("{x:.0}"))
-                            .collect::<Vec<_>>()
-                            .join(", "),
-                        v.iqm,
-                        v.iqm_ci.0,
-                        v.iqm_ci.1
-                    ),
-                    None => " - | - |".into(),
-                });
+                md.push_str(&cells(value_at(g, s)));
             }
             let sums: Vec<&Summary> = g.runs.iter().filter_map(|r| r.3.as_ref()).collect();
             md.push_str(&format!(
@@ -167,6 +268,18 @@ impl Comparison {
                     2
                 ),
             ));
+        }
+        for a in anchors.iter().filter(|a| a.applies_to(task)) {
+            let seeds = at
+                .iter()
+                .filter_map(|&s| a.value_at(s).map(|v| v.values.len()))
+                .max()
+                .unwrap_or(0);
+            md.push_str(&format!("| {} (published) | {seeds} |", a.agent));
+            for &s in at {
+                md.push_str(&cells(a.value_at(s)));
+            }
+            md.push_str(" - | - | - | - |\n");
         }
         md
     }
@@ -193,59 +306,68 @@ impl Comparison {
         csv
     }
 
-    /// The groups' curves, then the published curves of `anchor` cut at twice our longest run
-    /// (so that ours stay readable).
-    pub fn curves(&self, anchor: Option<&Path>) -> Result<Vec<Curve>, CompareError> {
-        let mut curves: Vec<Curve> = self.groups.values().map(group_curve).collect();
-        if let Some(a) = anchor {
-            let ours = curves
-                .iter()
-                .flat_map(|c| c.points.iter().map(|p| p.0))
-                .fold(0.0f64, f64::max);
-            for mut c in read_anchor(a)? {
-                if ours > 0.0 {
-                    c.points.retain(|p| p.0 <= 2.0 * ours);
-                }
-                curves.push(c);
+    /// The curves of `task`'s groups, then those of the published agents of `anchors` on it,
+    /// cut at twice our longest run (so that ours stay readable).
+    pub fn curves(&self, task: &str, anchors: &[Anchor]) -> Vec<Curve> {
+        let mut curves: Vec<Curve> = self
+            .groups
+            .values()
+            .filter(|g| g.task == task)
+            .map(group_curve)
+            .collect();
+        let ours = curves
+            .iter()
+            .flat_map(|c| c.points.iter().map(|p| p.0))
+            .fold(0.0f64, f64::max);
+        for a in anchors.iter().filter(|a| a.applies_to(task)) {
+            let mut c = a.curve();
+            if ours > 0.0 {
+                c.points.retain(|p| p.0 <= 2.0 * ours);
             }
+            curves.push(c);
         }
-        Ok(curves)
+        curves
     }
 
-    /// The plot's title, naming the runs' tasks.
-    pub fn title(&self) -> String {
-        format!(
-            "{}: eval return, mean ± std over seeds",
-            self.tasks.iter().cloned().collect::<Vec<_>>().join(", ")
-        )
+    /// A plot's title, naming its task.
+    pub fn title(task: &str) -> String {
+        format!("{task}: eval return, mean ± std over seeds")
     }
 }
 
 /// The files a comparison wrote.
 #[derive(Debug, Clone)]
 pub struct Report {
-    /// The markdown table (also in `compare.md`).
+    /// The markdown tables (also in `compare.md`).
     pub markdown: String,
-    /// The plot.
-    pub png: PathBuf,
+    /// The plots: `compare.png` for runs of one task, else `compare_TASK.png` per task.
+    pub pngs: Vec<PathBuf>,
 }
 
-/// Writes `compare.png` (with the curves of `anchor`, if given), `compare.md` (scores at the
-/// steps of `at`) and `curves.csv` into `out`, creating it.
+/// Writes the plots (each task's curves beside the published ones of `anchors`),
+/// `compare.md` (scores at the steps of `at`) and `curves.csv` into `out`, creating it.
 pub fn write_report(
     cmp: &Comparison,
     at: &[u64],
-    anchor: Option<&Path>,
+    anchors: &[Anchor],
     out: &Path,
 ) -> Result<Report, CompareError> {
-    let md = cmp.markdown(at);
-    let curves = cmp.curves(anchor)?;
+    let md = cmp.markdown(at, anchors);
     std::fs::create_dir_all(out)?;
-    let png = out.join("compare.png");
-    learning_curves(&png, &cmp.title(), &curves).map_err(CompareError::Output)?;
+    let mut pngs = Vec::new();
+    for task in &cmp.tasks {
+        let png = if cmp.tasks.len() == 1 {
+            out.join("compare.png")
+        } else {
+            out.join(format!("compare_{task}.png"))
+        };
+        learning_curves(&png, &Comparison::title(task), &cmp.curves(task, anchors))
+            .map_err(CompareError::Output)?;
+        pngs.push(png);
+    }
     std::fs::write(out.join("compare.md"), &md)?;
     std::fs::write(out.join("curves.csv"), cmp.curves_csv())?;
-    Ok(Report { markdown: md, png })
+    Ok(Report { markdown: md, pngs })
 }
 
 /// The run directories of `compare`'s arguments: a run directory (it has a config.toml) as is;
@@ -377,9 +499,80 @@ pub fn group_curve(g: &Group) -> Curve {
     }
 }
 
-/// Read a published-curve CSV (columns include agent, frame, episode_reward): one curve per
-/// agent, the mean and sample std over its rows at each frame.
-pub fn read_anchor(path: &Path) -> Result<Vec<Curve>, CompareError> {
+/// One published agent's scores on one task, from an anchor CSV: every row's score by env
+/// step (one per seed where the CSV has a row per seed).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Anchor {
+    /// The agent (the `agent` column), e.g. "DrQ-v2".
+    pub agent: String,
+    /// The task (the `task` column); `None` when the CSV has no such column: it then stands
+    /// beside the runs of every task.
+    pub task: Option<String>,
+    /// Env step (the `frame` column) to the scores at it, in the CSV's order.
+    pub scores: BTreeMap<u64, Vec<f64>>,
+}
+
+impl Anchor {
+    /// Whether it stands beside runs of `task`.
+    pub fn applies_to(&self, task: &str) -> bool {
+        self.task.as_deref().is_none_or(|t| t == task)
+    }
+
+    /// Its curve: the mean and sample std of the scores at each step.
+    pub fn curve(&self) -> Curve {
+        Curve {
+            label: format!("{} (published)", self.agent),
+            points: self
+                .scores
+                .iter()
+                .map(|(&s, v)| {
+                    let (mean, std) = stats::mean_sample_std(v);
+                    (s as f64, mean, std)
+                })
+                .collect(),
+        }
+    }
+
+    /// Its scores at `step`, by the rule of [`value_at`]: the last step at or before `step`
+    /// and at most `step / 20` before it.
+    pub fn value_at(&self, step: u64) -> Option<stats::Summary> {
+        let (&at, v) = self.scores.range(..=step).next_back()?;
+        if at + step / 20 < step {
+            return None;
+        }
+        stats::Summary::of(v.clone())
+    }
+}
+
+/// Read the published curves of `path`: a CSV (columns agent, frame, episode_reward, and
+/// optionally task) or a folder, whose `*.csv` files are read in name order. One [`Anchor`]
+/// per agent and task.
+pub fn read_anchors(path: &Path) -> Result<Vec<Anchor>, CompareError> {
+    if path.is_dir() {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(path)
+            .map_err(|e| {
+                CompareError::Input(format!("cannot read --anchor {}: {e}", path.display()))
+            })?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "csv"))
+            .collect();
+        if files.is_empty() {
+            return Err(CompareError::Input(format!(
+                "--anchor {}: the folder holds no .csv file",
+                path.display()
+            )));
+        }
+        files.sort();
+        let mut out = Vec::new();
+        for f in files {
+            out.extend(read_anchor_csv(&f)?);
+        }
+        return Ok(out);
+    }
+    read_anchor_csv(path)
+}
+
+fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
     let text = std::fs::read_to_string(path).map_err(|e| {
         CompareError::Input(format!("cannot read --anchor {}: {e}", path.display()))
     })?;
@@ -392,7 +585,8 @@ pub fn read_anchor(path: &Path) -> Result<Vec<Curve>, CompareError> {
             path.display()
         )));
     };
-    let mut by: BTreeMap<String, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
+    let ct = col("task");
+    let mut by: BTreeMap<(String, Option<String>), BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
         if let (Some(a), Some(fr), Some(r)) = (
@@ -400,24 +594,26 @@ pub fn read_anchor(path: &Path) -> Result<Vec<Curve>, CompareError> {
             f.get(cf).and_then(|v| v.parse::<f64>().ok()),
             f.get(cr).and_then(|v| v.parse::<f64>().ok()),
         ) {
-            by.entry(a.to_string())
+            let task = ct.and_then(|c| f.get(c)).map(|t| t.trim().to_string());
+            by.entry((a.trim().to_string(), task))
                 .or_default()
                 .entry(fr as u64)
                 .or_default()
                 .push(r);
         }
     }
+    if by.is_empty() {
+        return Err(CompareError::Input(format!(
+            "{}: no rows with an agent, a frame and an episode_reward",
+            path.display()
+        )));
+    }
     Ok(by
         .into_iter()
-        .map(|(agent, pts)| Curve {
-            label: format!("{agent} (published)"),
-            points: pts
-                .into_iter()
-                .map(|(s, v)| {
-                    let (mean, std) = stats::mean_sample_std(&v);
-                    (s as f64, mean, std)
-                })
-                .collect(),
+        .map(|((agent, task), scores)| Anchor {
+            agent,
+            task,
+            scores,
         })
         .collect())
 }
@@ -508,11 +704,13 @@ mod tests {
             runs.push((d, cfg));
         }
         let cmp = Comparison::of_runs(runs).unwrap();
-        let md = cmp.markdown(&[100_000]);
+        let md = cmp.markdown(&[100_000], &[]);
         let cart = md.find("### cartpole_swingup").expect("cartpole heading");
         let walker = md.find("### walker_walk").expect("walker heading");
         assert!(cart < walker, "{md}");
-        let (cart_part, walker_part) = md.split_at(walker);
+        // The per-task tables follow the overview.
+        let (cart_part, walker_part) = md[cart..].split_at(walker - cart);
+        assert!(md[..cart].contains("### Return at 100k env steps"), "{md}");
         assert!(
             cart_part.contains("| pixels / default | 1 | 500 ± 0 (500)"),
             "{md}"
@@ -538,7 +736,7 @@ mod tests {
                 .collect(),
             tasks: ["walker_walk".to_string()].into(),
         };
-        let md = one.markdown(&[100_000]);
+        let md = one.markdown(&[100_000], &[]);
         assert!(
             !md.contains("###") && md.matches("| runs | seeds |").count() == 1,
             "{md}"
@@ -577,6 +775,7 @@ mod tests {
         let group = |names: &[usize]| Group {
             label: "g".into(),
             task: "cartpole_swingup".into(),
+            setting: "g".into(),
             runs: names
                 .iter()
                 .map(|&i| {
@@ -613,18 +812,20 @@ mod tests {
             "frame,episode_reward,agent,seed\n0,10,drq,1\n0,20,drq,2\n100,30,drq,1\n100,50,drq,2\n",
         )
         .unwrap();
-        let a = read_anchor(&csv).unwrap();
+        let a = read_anchors(&csv).unwrap();
         assert_eq!(a.len(), 1);
-        assert_eq!(a[0].points[0], (0.0, 15.0, 50f64.sqrt()));
-        assert_eq!(a[0].points[1], (100.0, 40.0, 200f64.sqrt()));
+        assert_eq!(a[0].task, None);
+        let c = a[0].curve();
+        assert_eq!(c.points[0], (0.0, 15.0, 50f64.sqrt()));
+        assert_eq!(c.points[1], (100.0, 40.0, 200f64.sqrt()));
         std::fs::write(&csv, "frame,reward\n0,1\n").unwrap();
-        assert!(matches!(read_anchor(&csv), Err(CompareError::Input(_))));
+        assert!(matches!(read_anchors(&csv), Err(CompareError::Input(_))));
         // compare over the sweep's root: two groups, the table's numbers.
         let out = tmp.path().join("out");
         crate::cli::compare(&crate::cli::CompareArgs {
             runs: vec![root.clone()],
             at: vec![10_000, 100_000],
-            anchor: None,
+            anchor: vec![],
             out: out.clone(),
         })
         .unwrap();
@@ -644,5 +845,106 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("sample standard deviation"), "{md}");
+    }
+
+    #[test]
+    fn anchors_of_a_folder_stand_beside_their_own_tasks() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("runs");
+        for (name, task, obs, seed, score) in [
+            ("c1", "cartpole_swingup", ObsMode::Pixels, 1, 600.0),
+            ("c2", "cartpole_swingup", ObsMode::Pixels, 2, 800.0),
+            ("w1", "walker_walk", ObsMode::Pixels, 1, 300.0),
+            ("w1s", "walker_walk", ObsMode::State, 1, 900.0),
+        ] {
+            fake_task_run(&root, name, task, obs, seed, &[(100_000, score)]);
+        }
+        let anchors = tmp.path().join("anchors");
+        std::fs::create_dir_all(&anchors).unwrap();
+        std::fs::write(
+            anchors.join("a.csv"),
+            ",agent,task,seed,frame,episode_reward\n\
+             0,DrQ-v2,cartpole_swingup,1,100000,700\n\
+             1,DrQ-v2,cartpole_swingup,2,100000,900\n\
+             2,DrQ-v2,walker_walk,1,100000,100\n\
+             3,DrQ-v2,walker_walk,2,100000,300\n",
+        )
+        .unwrap();
+        std::fs::write(
+            anchors.join("b.csv"),
+            "agent,task,frame,episode_reward\nDrQ-v2,cheetah_run,100000,5\n",
+        )
+        .unwrap();
+        std::fs::write(anchors.join("notes.txt"), "not a csv").unwrap();
+        let read = read_anchors(&anchors).unwrap();
+        assert_eq!(read.len(), 3, "one anchor per agent and task: {read:?}");
+        assert!(read[0].applies_to("cartpole_swingup") && !read[0].applies_to("walker_walk"));
+        // 101k is 1k after the 100k rows, within 101k / 20; 50k has none.
+        assert_eq!(
+            read[0].value_at(101_000).unwrap().values,
+            vec![700.0, 900.0]
+        );
+        assert!(read[0].value_at(50_000).is_none());
+
+        let out = tmp.path().join("out");
+        crate::cli::compare(&crate::cli::CompareArgs {
+            runs: vec![root],
+            at: vec![100_000],
+            anchor: vec![anchors.clone()],
+            out: out.clone(),
+        })
+        .unwrap();
+        let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
+        let line = |start: &str| {
+            md.lines()
+                .find(|l| l.starts_with(start))
+                .unwrap_or_else(|| panic!("no line {start}: {md}"))
+                .to_string()
+        };
+        // The overview: a column per setting and per published agent; cheetah has no runs.
+        assert!(
+            md.contains(
+                "| task | ours: pixels / default | ours: state / default | DrQ-v2 (published) |"
+            ),
+            "{md}"
+        );
+        assert_eq!(
+            line("| cartpole_swingup |"),
+            "| cartpole_swingup | 700 ± 141 (2) | - | 800 ± 141 (2) |"
+        );
+        assert_eq!(
+            line("| walker_walk |"),
+            "| walker_walk | 300 ± 0 (1) | 900 ± 0 (1) | 200 ± 141 (2) |"
+        );
+        assert!(!md.contains("cheetah"), "{md}");
+        // IQM over tasks pools the seeds: pixels (600, 800, 300) is below 4 scores, so the
+        // mean 567; DrQ-v2 (700, 900, 100, 300) cuts one at each end: (300 + 700) / 2.
+        let iqm = line("| IQM over tasks");
+        assert!(iqm.contains("| 567 ["), "{iqm}");
+        assert!(
+            iqm.contains("(2 tasks) | 900 [900, 900] (1 task) | 500 ["),
+            "{iqm}"
+        );
+        // Per task, the published row has the seeds' values at the step.
+        let (cart, walker) = md.split_at(md.find("### walker_walk").unwrap());
+        assert!(
+            cart.contains(
+                "| DrQ-v2 (published) | 2 | 800 ± 141 (700, 900) | 800 [700, 900] | - | - | - | - |"
+            ),
+            "{md}"
+        );
+        assert!(
+            walker.contains("| DrQ-v2 (published) | 2 | 200 ± 141 (100, 300) |"),
+            "{md}"
+        );
+        // One plot per task, none for the task without runs.
+        assert!(out.join("compare_cartpole_swingup.png").is_file());
+        assert!(out.join("compare_walker_walk.png").is_file());
+        assert!(!out.join("compare.png").exists());
+        assert!(!out.join("compare_cheetah_run.png").exists());
+        // A folder without CSVs is bad input.
+        let empty = tmp.path().join("empty");
+        std::fs::create_dir_all(&empty).unwrap();
+        assert!(matches!(read_anchors(&empty), Err(CompareError::Input(_))));
     }
 }
