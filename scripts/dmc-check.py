@@ -10,8 +10,8 @@ physics, applies the same actions with dm_control's own step, and compares:
 
 - qpos, qvel, observations and rewards, max |difference| (limit 1e-3), two ways: each env step
   alone, from our state before it (the check), and the whole episode free-running from the
-  start state (reported with the first step past 1e-3: a chaotic system parts from any other
-  build of MuJoCo once contacts amplify round-off);
+  start state (reported with the first step past 1e-3: on another build of MuJoCo a chaotic
+  system parts once contacts amplify round-off; on the same build nothing parts);
 - camera 0's frames, rendered by dm_control at the one-step states: mean absolute difference
   per channel (limit 2 out of 255).
 
@@ -19,16 +19,41 @@ Prints a few lines per task and exits 1 when a limit of the check is exceeded.
 
     python scripts/dmc-check.py TRACE_DIR...
 
-Run it with a Python that has dm_control 1.0.52 and the mujoco it needs (4.0.1) and
-MUJOCO_GL=egl; scripts/dmc-check.sh sets that up and makes the traces.
+Run it with a Python that has dm_control 1.0.52 and MUJOCO_GL=egl; scripts/dmc-check.sh sets
+that up and makes the traces. The mujoco bindings may be 4.0.1 (what dm_control 1.0.52 asks
+for) or 3.17.0 (the engine build this project links): dm_control's struct indexer reads every
+model and data field it knows, and the fields 3.17 lacks are given as None (which it skips, as
+it skips non-array fields), so the check can run on the same engine build as ours.
 """
 
 import json
 import os
 import sys
 
+import mujoco
 import numpy as np
-from dm_control import suite
+from dm_control.mujoco.wrapper import core
+from dm_control.mujoco.wrapper.mjbindings import sizes
+
+
+def skip_missing_fields():
+    """Fields dm_control's indexer knows and this mujoco build lacks, set to None on
+    dm_control's wrappers; returns their names."""
+    missing = []
+    for struct, raw, wrapper in (
+        ("mjmodel", mujoco.MjModel, core.MjModel),
+        ("mjdata", mujoco.MjData, core.MjData),
+    ):
+        for field in sizes.array_sizes[struct]:
+            if not hasattr(raw, field):
+                setattr(wrapper, field, None)
+                missing.append(field)
+    return missing
+
+
+MISSING_FIELDS = skip_missing_fields()
+
+from dm_control import suite  # noqa: E402  (after the shim: suite.load builds indexers)
 
 LIMIT_STATE = 1e-3
 LIMIT_FRAME_MAD = 2.0
@@ -106,13 +131,20 @@ class Worst:
         return "; ".join(f"{k} {self.d[k]:.1e} (step {self.at[k]})" for k in self.d)
 
 
+def as_ctrl(action):
+    """Our action as the control MuJoCo gets: the trace writes the f32 action's shortest
+    decimal form, which read as f64 is not the f32's value; round it to f32 first, as our env
+    hands `a as f64` to MuJoCo."""
+    return np.asarray(action, dtype=np.float32).astype(np.float64)
+
+
 def free_run(tr):
     """dm_control from our start state under our actions, with its own step."""
     env, physics = load(tr)
     w = Worst()
     w.note("obs", 0, tr["start"]["obs"], flat_obs(env.task.get_observation(physics)))
     for t, action in enumerate(tr["actions"]):
-        ts = env.step(np.asarray(action, dtype=np.float64))
+        ts = env.step(as_ctrl(action))
         step = t + 1
         w.note_step(tr, t, physics, ts)
         if ts.last():
@@ -142,7 +174,7 @@ def one_steps(tr, trace_dir):
         set_state(physics, state_at(tr, t))
         physics.forward()
         physics.data.qacc_warmstart[:] = state_at(tr, t)["qacc_warmstart"]
-        ts = env.step(np.asarray(action, dtype=np.float64))
+        ts = env.step(as_ctrl(action))
         step = t + 1
         w.note_step(tr, t, physics, ts)
         frame(step)
@@ -173,6 +205,10 @@ def main():
     if len(sys.argv) < 2:
         print(__doc__, file=sys.stderr)
         return 2
+    print(
+        f"MuJoCo {mujoco.mj_versionString()} under dm_control"
+        + (f" ({len(MISSING_FIELDS)} fields it knows are absent here)" if MISSING_FIELDS else "")
+    )
     results = [check(d) for d in sys.argv[1:]]
     return 0 if all(results) else 1
 

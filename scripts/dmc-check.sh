@@ -8,17 +8,28 @@
 #   scripts/dmc-check.sh --rewarding      (sparse tasks from starts where their reward terms
 #                                          are reached: pendulum upright, finger spinning,
 #                                          ball in the cup, reacher's finger on its target)
-#   VENV=DIR SEED=S QUALITY=dmc|cheap GL=egl|osmesa scripts/dmc-check.sh ...
+#   ENGINE=3.17.0|4.0.1 VENV=DIR SEED=S QUALITY=dmc|cheap GL=egl|osmesa scripts/dmc-check.sh ...
+# ENGINE is the mujoco build under dm_control: 3.17.0 (default), the one this project links, or
+# 4.0.1, the one dm_control 1.0.52 asks for (4.1 renamed model fields it reads).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-VENV="${VENV:-/tmp/dmc-check-venv}"
+ENGINE="${ENGINE:-3.17.0}"
+VENV="${VENV:-/tmp/dmc-check-venv-$ENGINE}"
 SEED="${SEED:-1}"
 QUALITY="${QUALITY:-dmc}"
 GL="${GL:-egl}"
-if ! "$VENV/bin/python" -c "import dm_control" 2> /dev/null; then
+if ! "$VENV/bin/python" -c "import dm_control, mujoco; assert mujoco.mj_versionString() == '$ENGINE'" 2> /dev/null; then
   python3 -m venv "$VENV"
-  # dm_control 1.0.52 needs mujoco's 4.0.1 bindings: 4.1 renamed model fields it reads.
-  "$VENV/bin/pip" install -q dm_control==1.0.52 mujoco==4.0.1
+  if [ "$ENGINE" = 4.0.1 ]; then
+    "$VENV/bin/pip" install -q dm_control==1.0.52 mujoco==4.0.1
+  else
+    # dm_control 1.0.52 declares a newer mujoco: install it with its dependencies, then swap
+    # the bindings for $ENGINE's (and the packages those need).
+    "$VENV/bin/pip" install -q dm_control==1.0.52
+    "$VENV/bin/pip" uninstall -q -y mujoco mujoco-core mujoco-studio mujoco-studio-wasm
+    "$VENV/bin/pip" install -q --no-deps "mujoco==$ENGINE"
+    "$VENV/bin/pip" install -q absl-py etils glfw numpy pyopengl websockets typing_extensions
+  fi
 fi
 scripts/setup-deps
 cargo build --release --locked

@@ -109,7 +109,8 @@ pub struct AgentConfig {
     pub policy_delay: u64,
 
     // ---- values read by the train loop / replay (the agent itself does not use them) ----
-    /// Discount per environment step. The replay folds it into `Batch::discount`.
+    /// Discount per agent step (one replay transition, whose reward is the action repeat's sum
+    /// of env-step rewards). The replay folds it into `Batch::discount`.
     pub gamma: f64,
     /// n-step returns: the replay sums `n_step` rewards and gives `gamma^n` in `Batch::discount`.
     pub n_step: usize,
