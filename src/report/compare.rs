@@ -119,11 +119,22 @@ impl Comparison {
         md.push_str(&format!(
             "\nstd: the sample standard deviation over seeds (n - 1). IQM: the mean of the middle \
              50% of the seeds' scores (the mean below 4 seeds); its 95% interval is the percentile \
-             interval of {} stratified bootstrap resamples of the seeds (rliable). Over tasks, the \
-             IQM pools every seed of every task and resamples the seeds within each task. \
-             Published rows: the seeds of the anchor CSV at the same env step.\n",
+             interval of {} stratified bootstrap resamples of the seeds (rliable).",
             stats::BOOTSTRAP_REPS
         ));
+        if self.tasks.len() > 1 {
+            md.push_str(
+                " Over tasks, the IQM pools every seed of every task and resamples the seeds \
+                 within each task.",
+            );
+        }
+        if anchors
+            .iter()
+            .any(|a| self.tasks.iter().any(|t| a.applies_to(t)))
+        {
+            md.push_str(" Published rows: the anchor CSV's seeds at the same env step.");
+        }
+        md.push('\n');
         md
     }
 
@@ -845,6 +856,7 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("sample standard deviation"), "{md}");
+        assert!(!md.contains("Over tasks") && !md.contains("Published"), "{md}");
     }
 
     #[test]
@@ -917,6 +929,7 @@ mod tests {
             "| walker_walk | 300 ± 0 (1) | 900 ± 0 (1) | 200 ± 141 (2) |"
         );
         assert!(!md.contains("cheetah"), "{md}");
+        assert!(md.contains(" Over tasks, ") && md.contains(" Published rows: "), "{md}");
         // IQM over tasks pools the seeds: pixels (600, 800, 300) is below 4 scores, so the
         // mean 567; DrQ-v2 (700, 900, 100, 300) cuts one at each end: (300 + 700) / 2.
         let iqm = line("| IQM over tasks");
