@@ -856,7 +856,10 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("sample standard deviation"), "{md}");
-        assert!(!md.contains("Over tasks") && !md.contains("Published"), "{md}");
+        assert!(
+            !md.contains("Over tasks") && !md.contains("Published"),
+            "{md}"
+        );
     }
 
     #[test]
@@ -929,7 +932,10 @@ mod tests {
             "| walker_walk | 300 ± 0 (1) | 900 ± 0 (1) | 200 ± 141 (2) |"
         );
         assert!(!md.contains("cheetah"), "{md}");
-        assert!(md.contains(" Over tasks, ") && md.contains(" Published rows: "), "{md}");
+        assert!(
+            md.contains(" Over tasks, ") && md.contains(" Published rows: "),
+            "{md}"
+        );
         // IQM over tasks pools the seeds: pixels (600, 800, 300) is below 4 scores, so the
         // mean 567; DrQ-v2 (700, 900, 100, 300) cuts one at each end: (300 + 700) / 2.
         let iqm = line("| IQM over tasks");

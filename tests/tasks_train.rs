@@ -1,0 +1,112 @@
+//! `train TASK --smoke` on each benchmark task beyond cartpole, from state and from pixels (EGL):
+//! the whole loop (collect, update, evaluate, checkpoint, video) on the task's env, at the
+//! task's own default action repeat.
+
+mod common;
+
+use std::path::Path;
+
+use common::{run, text};
+
+/// The six tasks and their default action repeats from pixels (from state every task uses 2).
+const TASKS: [(&str, u64); 6] = [
+    ("reacher_easy", 4),
+    ("finger_spin", 2),
+    ("cheetah_run", 4),
+    ("walker_walk", 2),
+    ("ball_in_cup_catch", 4),
+    ("pendulum_swingup", 2),
+];
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+/// `train TASK --smoke --obs OBS` to its end, checked: exit 0, 2000 env steps at the task's
+/// action repeat (the smoke run warms up for 400 env steps, then updates once per agent
+/// step), an evaluation at 2000 with a return in [0, 1000], both checkpoints, and for pixels a
+/// video of the evaluation.
+fn smoke(task: &str, obs: &str, repeat: u64) {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let mut args = vec![
+        "train",
+        task,
+        "--smoke",
+        "--quiet",
+        "--obs",
+        obs,
+        "--out",
+        d,
+        "--set",
+        "threads=1",
+    ];
+    if obs == "pixels" {
+        args.extend(["--gl", "egl"]);
+    }
+    let o = run(&args);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{task} {obs}:\n{t}");
+    assert!(t.contains("done: 2000 env steps"), "{task} {obs}:\n{t}");
+    assert!(!t.contains("panicked"), "{task} {obs}:\n{t}");
+
+    let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(
+        cfg.contains(&format!("task = \"{task}\"")),
+        "{task} {obs}:\n{cfg}"
+    );
+    assert!(
+        cfg.contains(&format!("action_repeat = {repeat}")),
+        "{task} {obs}: action repeat {repeat} expected:\n{cfg}"
+    );
+    let summary = json(&dir.join("summary.json"));
+    assert_eq!(summary["steps"], 2000, "{task} {obs}: {summary}");
+    assert_eq!(
+        summary["updates"].as_u64(),
+        Some(1600 / repeat),
+        "{task} {obs}: one update per agent step after the warm-up: {summary}"
+    );
+    let eval = std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|v| v["kind"] == "eval" && v["step"] == 2000)
+        .unwrap_or_else(|| panic!("{task} {obs}: no evaluation at 2000"));
+    let ret = eval["mean"].as_f64().unwrap();
+    assert!((0.0..=1000.0).contains(&ret), "{task} {obs}: return {ret}");
+    for ck in ["latest", "best"] {
+        assert!(
+            dir.join("checkpoints")
+                .join(ck)
+                .join("agent.ckpt")
+                .is_file(),
+            "{task} {obs}: no {ck} checkpoint"
+        );
+    }
+    if obs == "pixels" {
+        assert_eq!(summary["gl"], "egl", "{task}: {summary}");
+        let gif = dir.join("videos/eval_00002000.gif");
+        assert!(
+            std::fs::metadata(&gif)
+                .map(|m| m.len() > 1000)
+                .unwrap_or(false),
+            "{task}: no video at {}",
+            gif.display()
+        );
+    }
+}
+
+#[test]
+fn every_task_trains_from_state() {
+    for (task, _) in TASKS {
+        smoke(task, "state", 2);
+    }
+}
+
+#[test]
+fn every_task_trains_from_pixels_on_egl() {
+    for (task, repeat) in TASKS {
+        smoke(task, "pixels", repeat);
+    }
+}
