@@ -157,6 +157,17 @@ fn updates(c: &mut Criterion) {
     let dp = AgentConfig::preset(Preset::Default, true);
     bench_update(c, "default_pixel", &dp, PIXELS, 64);
     bench_update(c, "default_pixel", &dp, PIXELS, 128);
+    bench_update(c, "default_pixel", &dp, PIXELS, 256);
+    // Candidates on the default: DrQ's two shifted copies for the target and the loss, and
+    // DrQ-v2's heads (the actor's own trunk, 1024-wide layers).
+    let mut drq = dp.clone();
+    drq.augment_k = 2;
+    drq.augment_m = 2;
+    bench_update(c, "default_pixel_k2m2", &drq, PIXELS, 256);
+    let mut heads = dp.clone();
+    heads.actor_trunk = true;
+    heads.hidden = vec![1024, 1024];
+    bench_update(c, "default_pixel_trunk_h1024", &heads, PIXELS, 256);
     let ds = AgentConfig::preset(Preset::Default, false);
     bench_update(c, "default_state", &ds, STATE, 64);
 }

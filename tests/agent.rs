@@ -1275,3 +1275,122 @@ fn td_target_through_replay_with_smoothing_by_hand() {
     // The terminal rows are the scaled reward exactly.
     assert_eq!(y[3], c.reward_scale as f32 * 6.0);
 }
+
+/// DrQ's K: with two shifted copies of each next observation, the TD target is the mean of the
+/// targets of one copy each. An agent with one copy, drawing from the same seed, makes the same
+/// copies in two calls (the draws go copy by copy: observations, then next observations).
+#[test]
+fn drq_k_target_is_the_mean_over_shifted_copies() {
+    threads();
+    let obs = px(9, 16, 16);
+    let mut one = small_pixel_cfg();
+    one.precision = Precision::Fp32;
+    one.target_noise = 0.0;
+    let mut two = one.clone();
+    two.augment_k = 2;
+    two.augment_m = 2;
+    let mut a1 = Agent::new(&one, obs, 2, Device::Cpu, 5).unwrap();
+    let mut a2 = Agent::new(&two, obs, 2, Device::Cpu, 5).unwrap();
+    let batch = random_batch(&mut AgentRng::new(3), obs, 2, 8);
+    let t1 = a1.td_target(&batch, 0).unwrap();
+    let t2 = a1.td_target(&batch, 0).unwrap();
+    let t = a2.td_target(&batch, 0).unwrap();
+    assert_eq!(t.len(), 8);
+    let mut apart = 0.0f32;
+    for i in 0..8 {
+        let want = (t1[i] + t2[i]) / 2.0;
+        assert!(
+            (t[i] - want).abs() <= 1e-5 * want.abs().max(1.0),
+            "sample {i}: {} against the mean of {} and {}",
+            t[i],
+            t1[i],
+            t2[i]
+        );
+        apart = apart.max((t1[i] - t2[i]).abs());
+    }
+    assert!(apart > 1e-4, "the two shifted copies gave the same targets");
+
+    // With smoothing, each copy draws its own noise: K * n * action_dim values.
+    let mut smooth = two.clone();
+    smooth.target_noise = 0.2;
+    let mut a3 = Agent::new(&smooth, obs, 2, Device::Cpu, 5).unwrap();
+    let (_, noise) = a3.td_target_with_noise(&batch, 0).unwrap();
+    assert_eq!(noise.len(), 2 * 8 * 2);
+}
+
+/// DrQ's M: the critic loss is the mean over M shifted copies against the same target. Without
+/// a shift (pad 0) the copies are the same images, so K = M = 2 must update exactly as one copy
+/// does (up to float summation order); with a shift, it must not.
+#[test]
+fn drq_m_copies_average_the_critic_loss() {
+    threads();
+    let obs = px(9, 16, 16);
+    let mut one = small_pixel_cfg();
+    one.precision = Precision::Fp32;
+    one.target_noise = 0.0;
+    one.augment_pad = 0;
+    let mut two = one.clone();
+    two.augment_k = 2;
+    two.augment_m = 2;
+    let mut a1 = Agent::new(&one, obs, 2, Device::Cpu, 9).unwrap();
+    let mut a2 = Agent::new(&two, obs, 2, Device::Cpu, 9).unwrap();
+    let mut rng = AgentRng::new(4);
+    for i in 0..5 {
+        let batch = random_batch(&mut rng, obs, 2, 8);
+        let (s1, s2) = (a1.update(&batch, i).unwrap(), a2.update(&batch, i).unwrap());
+        for (what, x, y) in [
+            ("critic loss", s1.critic_loss, s2.critic_loss),
+            ("actor loss", s1.actor_loss, s2.actor_loss),
+            ("mean Q", s1.q_mean, s2.q_mean),
+        ] {
+            let (x, y) = (x.unwrap(), y.unwrap());
+            assert!(
+                (x - y).abs() <= 1e-4 * x.abs().max(1.0),
+                "update {i}, {what}: {x} with one copy, {y} with two"
+            );
+        }
+    }
+    let weights = |a: &Agent, g: usize| a.groups()[g].1.online.data.copy();
+    for g in 0..a1.groups().len() {
+        let d = (weights(&a1, g) - weights(&a2, g))
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(d < 1e-4, "group {g}: weights apart by {d}");
+    }
+
+    // Shifted copies: another loss.
+    let (mut s1c, mut s2c) = (one.clone(), two.clone());
+    s1c.augment_pad = 4;
+    s2c.augment_pad = 4;
+    let mut b1 = Agent::new(&s1c, obs, 2, Device::Cpu, 9).unwrap();
+    let mut b2 = Agent::new(&s2c, obs, 2, Device::Cpu, 9).unwrap();
+    let batch = random_batch(&mut AgentRng::new(4), obs, 2, 8);
+    let (x, y) = (
+        b1.update(&batch, 0).unwrap().critic_loss.unwrap(),
+        b2.update(&batch, 0).unwrap().critic_loss.unwrap(),
+    );
+    assert!(
+        (x - y).abs() > 1e-6,
+        "two shifted copies gave one copy's loss {x}"
+    );
+}
+
+#[test]
+fn drq_copies_need_augmentation() {
+    let mut c = AgentConfig::preset(Preset::Default, false);
+    c.augment_k = 2;
+    let e = Agent::new(&c, ObsSpec::State { dim: 3 }, 1, Device::Cpu, 0)
+        .err()
+        .expect("augment_k = 2 without augment");
+    assert!(
+        matches!(&e, AgentError::Config(m) if m.contains("need augment = true")),
+        "{e}"
+    );
+    let mut c = small_pixel_cfg();
+    c.augment_m = 0;
+    assert!(matches!(
+        Agent::new(&c, px(9, 16, 16), 1, Device::Cpu, 0),
+        Err(AgentError::Config(_))
+    ));
+}

@@ -165,6 +165,14 @@ pub struct AgentConfig {
     pub augment: bool,
     /// Padding of the random shift in pixels.
     pub augment_pad: usize,
+    /// DrQ's K: shifted copies of each next observation, each with its own draw of the target
+    /// smoothing noise; the TD target is the mean of their targets. 1 = one shift (DrQ-v2).
+    /// More than 1 needs `augment`.
+    pub augment_k: usize,
+    /// DrQ's M: shifted copies of each observation in the critic loss, which is the mean over
+    /// all of them (against the same target); the actor reads the first copy. 1 = one shift.
+    /// More than 1 needs `augment`.
+    pub augment_m: usize,
 
     // ---- exploration ----
     /// Exploration noise kind.
@@ -310,6 +318,8 @@ impl AgentConfig {
             twin_critics: false,
             augment: false,
             augment_pad: 4,
+            augment_k: 1,
+            augment_m: 1,
             exploration: Exploration::Ou,
             ou_theta: 0.15,
             ou_sigma: 0.2,
@@ -360,6 +370,8 @@ impl AgentConfig {
             twin_critics: true,
             augment: pixels,
             augment_pad: 4,
+            augment_k: 1,
+            augment_m: 1,
             exploration: Exploration::Gaussian,
             ou_theta: 0.15,
             ou_sigma: 0.2,
@@ -428,6 +440,15 @@ impl AgentConfig {
         }
         if self.policy_delay == 0 {
             return bad("policy_delay must be >= 1".into());
+        }
+        if self.augment_k == 0 || self.augment_m == 0 {
+            return bad("augment_k and augment_m must be >= 1".into());
+        }
+        if (self.augment_k > 1 || self.augment_m > 1) && !self.augment {
+            return bad(format!(
+                "augment_k = {} and augment_m = {} need augment = true (pixels): they count shifted copies",
+                self.augment_k, self.augment_m
+            ));
         }
         if self.n_step == 0 || self.batch_size == 0 {
             return bad("n_step and batch_size must be >= 1".into());

@@ -83,7 +83,8 @@ pub fn macs(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize) -> Macs {
 }
 
 /// FLOPs of one update at batch size `batch` (critic step, actor step, target pass), averaged
-/// over `policy_delay` (the actor step runs on one update in `policy_delay`).
+/// over `policy_delay` (the actor step runs on one update in `policy_delay`), with the target
+/// pass on `augment_k` and the critic step on `augment_m` copies of the batch.
 pub fn update_flops(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize, batch: usize) -> f64 {
     let m = macs(cfg, obs, action_dim);
     let heads = if cfg.twin_critics { 2.0 } else { 1.0 };
@@ -103,7 +104,13 @@ pub fn update_flops(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize, batch: u
         0.0
     };
     let actor = 3.0 * m.actor + 2.0 * m.critic_head + actor_enc;
-    let per_sample = target + critic + actor / cfg.policy_delay.max(1) as f64;
+    // DrQ's K and M: the target pass runs on K shifted copies, the critic step on M.
+    let (k, m_copies) = if cfg.augment && obs.is_pixels() {
+        (cfg.augment_k as f64, cfg.augment_m as f64)
+    } else {
+        (1.0, 1.0)
+    };
+    let per_sample = k * target + m_copies * critic + actor / cfg.policy_delay.max(1) as f64;
     2.0 * per_sample * batch as f64
 }
 

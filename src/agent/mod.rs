@@ -109,7 +109,11 @@ pub struct UpdateParts {
 
 /// A batch uploaded to the device.
 struct Prepared {
+    /// Batch size.
+    n: i64,
+    /// `augment_m` shifted copies of the observations, one after the other (`m * n` rows).
     obs: Tensor,
+    /// `augment_k` shifted copies of the next observations (`k * n` rows).
     next_obs: Tensor,
     reward: Tensor,
     discount: Tensor,
@@ -610,12 +614,29 @@ impl Agent {
                 Obs::Pixels(next_obs),
             ) if self.cfg.augment => {
                 let pad = self.cfg.augment_pad;
-                let sh = augment::draw_shifts(&mut self.rng, 2 * n, pad);
+                let (m, k) = (self.cfg.augment_m, self.cfg.augment_k);
                 let dims = [n, channels, height, width];
-                (
-                    augment::random_shift_tensor(obs, dims, &sh[..n], pad, dev),
-                    augment::random_shift_tensor(next_obs, dims, &sh[n..], pad, dev),
-                )
+                // Copy i of the observations, then copy i of the next ones: with one copy of
+                // each, the draws of one shift per image, observations first.
+                let (mut os, mut ns) = (Vec::with_capacity(m), Vec::with_capacity(k));
+                for i in 0..m.max(k) {
+                    if i < m {
+                        let sh = augment::draw_shifts(&mut self.rng, n, pad);
+                        os.push(augment::random_shift_tensor(obs, dims, &sh, pad, dev));
+                    }
+                    if i < k {
+                        let sh = augment::draw_shifts(&mut self.rng, n, pad);
+                        ns.push(augment::random_shift_tensor(next_obs, dims, &sh, pad, dev));
+                    }
+                }
+                let join = |mut v: Vec<Tensor>| {
+                    if v.len() == 1 {
+                        v.pop().unwrap()
+                    } else {
+                        Tensor::cat(&v, 0)
+                    }
+                };
+                (join(os), join(ns))
             }
             _ => (
                 self.obs_tensor(batch.obs.view(), n)?,
@@ -624,7 +645,13 @@ impl Agent {
         };
         // Small per-sample inputs in one upload: reward, discount, action, target noise.
         let smoothing = self.cfg.target_noise > 0.0;
-        let mut small = Vec::with_capacity(n * (2 + 2 * self.action_dim));
+        // One draw of the smoothing noise per target copy.
+        let copies = if self.cfg.augment && self.obs.is_pixels() {
+            self.cfg.augment_k
+        } else {
+            1
+        };
+        let mut small = Vec::with_capacity(n * (2 + (1 + copies) * self.action_dim));
         small.extend_from_slice(&batch.reward);
         small.extend_from_slice(&batch.discount);
         small.extend_from_slice(&batch.action);
@@ -635,22 +662,25 @@ impl Agent {
                 self.cfg.target_noise
             };
             let c = self.cfg.target_noise_clip;
-            for _ in 0..n * self.action_dim {
+            for _ in 0..copies * n * self.action_dim {
                 small.push((sd * self.rng.normal()).clamp(-c, c) as f32);
             }
         }
         let small = Tensor::from_slice(&small).to_device(dev);
+        let kb = copies as i64 * b;
         Ok(Prepared {
+            n: b,
             obs,
             next_obs,
             reward: small.narrow(0, 0, b).view([b, 1]),
             discount: small.narrow(0, b, b).view([b, 1]),
             action: small.narrow(0, 2 * b, b * a).view([b, a]),
-            target_noise: smoothing.then(|| small.narrow(0, 2 * b + b * a, b * a).view([b, a])),
+            target_noise: smoothing.then(|| small.narrow(0, 2 * b + b * a, kb * a).view([kb, a])),
         })
     }
 
-    /// `y = reward_scale * r + discount * min_i Q'_i(s', clamp(mu'(s') + noise))`, no graph.
+    /// `y = reward_scale * r + discount * min_i Q'_i(s', clamp(mu'(s') + noise))`, no graph;
+    /// with several shifted copies of `s'` (`augment_k`), the mean over them of the second term.
     fn target_of(&self, p: &Prepared) -> Tensor {
         tch::no_grad(|| {
             let (nconv, nf) = self
@@ -665,10 +695,14 @@ impl Agent {
                 na = (na + t).clamp(-1.0, 1.0);
             }
             let qs = self.critic.all(&self.critic_g.target, &nf, &na, false);
-            let tq = qs
+            let mut tq = qs
                 .iter()
                 .skip(1)
                 .fold(qs[0].shallow_clone(), |m, q| m.minimum(q));
+            let copies = tq.size()[0] / p.n;
+            if copies > 1 {
+                tq = tq.view([copies, p.n, 1]).mean_dim(0, false, Kind::Float);
+            }
             &p.reward * self.cfg.reward_scale + &p.discount * tq
         })
     }
@@ -699,8 +733,9 @@ impl Agent {
         Ok(self.td_target_with_noise(batch, step)?.0)
     }
 
-    /// [`Agent::td_target`] and the target smoothing noise it drew, `n * action_dim` clipped
-    /// values added to mu'(s') (empty without smoothing). For tests that recompute the target.
+    /// [`Agent::td_target`] and the target smoothing noise it drew, `augment_k * n *
+    /// action_dim` clipped values added to mu'(s') of each copy of s' in turn (empty without
+    /// smoothing). For tests that recompute the target.
     pub fn td_target_with_noise(
         &mut self,
         batch: &Batch,
@@ -821,9 +856,18 @@ impl Agent {
 
     /// The critic's gradient step (critic and its encoder) on the TD target of `p`.
     fn critic_step(&mut self, p: &Prepared) -> CriticStep {
-        let y = self.target_of(p);
+        let mut y = self.target_of(p);
         let (conv, f) = self.encoder.forward_both(&self.enc.online, &p.obs, true);
-        let qs = self.critic.all(&self.critic_g.online, &f, &p.action, true);
+        // Several shifted copies of the observations (`augment_m`): each copy regresses on the
+        // same target with the same action.
+        let copies = p.obs.size()[0] / p.n;
+        let action = if copies > 1 {
+            y = y.repeat([copies, 1]);
+            p.action.repeat([copies, 1])
+        } else {
+            p.action.shallow_clone()
+        };
+        let qs = self.critic.all(&self.critic_g.online, &f, &action, true);
         let mut loss = qs[0].mse_loss(&y, tch::Reduction::Mean);
         for q in &qs[1..] {
             loss += q.mse_loss(&y, tch::Reduction::Mean);
@@ -834,6 +878,12 @@ impl Agent {
         let (ge, gc) = (g.next().flatten(), g.next().flatten());
         self.enc.step(ge);
         self.critic_g.step(gc);
+        // The actor reads the first copy.
+        let (conv, f) = if copies > 1 {
+            (conv.narrow(0, 0, p.n), f.narrow(0, 0, p.n))
+        } else {
+            (conv, f)
+        };
         CriticStep {
             loss: loss.detach(),
             q_mean,
@@ -846,12 +896,14 @@ impl Agent {
     /// `p.obs` when the critic step computed them this update; otherwise they are computed
     /// here. Returns the (detached) loss.
     fn actor_step(&mut self, p: &Prepared, features: Option<(Tensor, Tensor)>) -> Tensor {
+        // The first shifted copy of the observations.
+        let obs = p.obs.narrow(0, 0, p.n);
         let (conv, fd) = match features {
             Some(f) => f,
-            None => tch::no_grad(|| self.encoder.forward_both(&self.enc.online, &p.obs, true)),
+            None => tch::no_grad(|| self.encoder.forward_both(&self.enc.online, &obs, true)),
         };
         let fa = match &self.actor_enc {
-            Some(g) => self.encoder.forward(&g.online, &p.obs, true),
+            Some(g) => self.encoder.forward(&g.online, &obs, true),
             None => self.actor_input((conv, fd.shallow_clone())),
         };
         let pre = self
