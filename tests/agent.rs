@@ -1276,6 +1276,21 @@ fn td_target_through_replay_with_smoothing_by_hand() {
     assert_eq!(y[3], c.reward_scale as f32 * 6.0);
 }
 
+/// Two fp32 pixel agents from seed `seed` without target smoothing, with shift padding `pad`:
+/// one shifted copy of each observation, and two (`augment_k = augment_m = 2`).
+fn drq_pair(pad: usize, seed: u64) -> ((AgentConfig, Agent), (AgentConfig, Agent)) {
+    let mut one = small_pixel_cfg();
+    one.precision = Precision::Fp32;
+    one.target_noise = 0.0;
+    one.augment_pad = pad;
+    let mut two = one.clone();
+    two.augment_k = 2;
+    two.augment_m = 2;
+    let a1 = Agent::new(&one, px(9, 16, 16), 2, Device::Cpu, seed).unwrap();
+    let a2 = Agent::new(&two, px(9, 16, 16), 2, Device::Cpu, seed).unwrap();
+    ((one, a1), (two, a2))
+}
+
 /// DrQ's K: with two shifted copies of each next observation, the TD target is the mean of the
 /// targets of one copy each. An agent with one copy, drawing from the same seed, makes the same
 /// copies in two calls (the draws go copy by copy: observations, then next observations).
@@ -1283,14 +1298,7 @@ fn td_target_through_replay_with_smoothing_by_hand() {
 fn drq_k_target_is_the_mean_over_shifted_copies() {
     threads();
     let obs = px(9, 16, 16);
-    let mut one = small_pixel_cfg();
-    one.precision = Precision::Fp32;
-    one.target_noise = 0.0;
-    let mut two = one.clone();
-    two.augment_k = 2;
-    two.augment_m = 2;
-    let mut a1 = Agent::new(&one, obs, 2, Device::Cpu, 5).unwrap();
-    let mut a2 = Agent::new(&two, obs, 2, Device::Cpu, 5).unwrap();
+    let ((_, mut a1), (two, mut a2)) = drq_pair(4, 5);
     let batch = random_batch(&mut AgentRng::new(3), obs, 2, 8);
     let t1 = a1.td_target(&batch, 0).unwrap();
     let t2 = a1.td_target(&batch, 0).unwrap();
@@ -1325,15 +1333,7 @@ fn drq_k_target_is_the_mean_over_shifted_copies() {
 fn drq_m_copies_average_the_critic_loss() {
     threads();
     let obs = px(9, 16, 16);
-    let mut one = small_pixel_cfg();
-    one.precision = Precision::Fp32;
-    one.target_noise = 0.0;
-    one.augment_pad = 0;
-    let mut two = one.clone();
-    two.augment_k = 2;
-    two.augment_m = 2;
-    let mut a1 = Agent::new(&one, obs, 2, Device::Cpu, 9).unwrap();
-    let mut a2 = Agent::new(&two, obs, 2, Device::Cpu, 9).unwrap();
+    let ((_, mut a1), (_, mut a2)) = drq_pair(0, 9);
     let mut rng = AgentRng::new(4);
     for i in 0..5 {
         let batch = random_batch(&mut rng, obs, 2, 8);
@@ -1360,11 +1360,7 @@ fn drq_m_copies_average_the_critic_loss() {
     }
 
     // Shifted copies: another loss.
-    let (mut s1c, mut s2c) = (one.clone(), two.clone());
-    s1c.augment_pad = 4;
-    s2c.augment_pad = 4;
-    let mut b1 = Agent::new(&s1c, obs, 2, Device::Cpu, 9).unwrap();
-    let mut b2 = Agent::new(&s2c, obs, 2, Device::Cpu, 9).unwrap();
+    let ((_, mut b1), (_, mut b2)) = drq_pair(4, 9);
     let batch = random_batch(&mut AgentRng::new(4), obs, 2, 8);
     let (x, y) = (
         b1.update(&batch, 0).unwrap().critic_loss.unwrap(),

@@ -993,56 +993,6 @@ fn resume_continues_bit_for_bit() {
     assert!(ck(&a) == ck(&b), "the final agent checkpoints differ");
 }
 
-/// Every benchmark task trains with `ddpg-pixels train TASK`, from state and from pixels, to a
-/// complete run directory (a tiny run each: this checks the wiring, not learning).
-#[test]
-fn every_task_trains_from_state_and_pixels() {
-    let tmp = tempfile::tempdir().unwrap();
-    for task in [
-        "reacher_easy",
-        "finger_spin",
-        "cheetah_run",
-        "walker_walk",
-        "ball_in_cup_catch",
-        "pendulum_swingup",
-    ] {
-        for obs in ["state", "pixels"] {
-            let dir = tmp.path().join(format!("{task}_{obs}"));
-            let o = run(&[
-                "train",
-                task,
-                "--obs",
-                obs,
-                "--steps",
-                "400",
-                "--quiet",
-                "--out",
-                dir.to_str().unwrap(),
-                "--set",
-                "agent.warmup_steps=200",
-                "--set",
-                "agent.batch_size=16",
-                "--set",
-                "eval_every=400",
-                "--set",
-                "eval_episodes=1",
-                "--set",
-                "video_every=0",
-                "--set",
-                "updates_per_step=1",
-            ]);
-            assert_exit(&o, 0, &["done: 400 env steps"]);
-            let s: serde_json::Value =
-                serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
-            assert!(
-                s["final_eval"].as_f64().is_some_and(f64::is_finite),
-                "{task} {obs}: {s}"
-            );
-            assert_eq!(s["gl"].is_null(), obs == "state", "{task} {obs}: {s}");
-        }
-    }
-}
-
 #[test]
 fn trace_writes_the_states_the_env_goes_through() {
     use ddpg_pixels::env::{Env, EnvConfig, ObsMode};

@@ -1,18 +1,9 @@
-//! Determinism of every benchmark task beyond cartpole, from state and from pixels: the same
-//! seed and actions give the same rewards, observations and frames, bit for bit; another seed
-//! gives another episode.
+//! Determinism of every registered task, from state and from pixels: the same seed and actions
+//! give the same rewards, observations and frames, bit for bit; another seed gives another
+//! episode.
 
-use ddpg_pixels::env::{Env, EnvConfig, ObsMode};
+use ddpg_pixels::env::{Env, EnvConfig, ObsMode, task_names};
 use ddpg_pixels::render::{GlChoice, RenderQuality};
-
-const TASKS: [&str; 6] = [
-    "reacher_easy",
-    "finger_spin",
-    "cheetah_run",
-    "walker_walk",
-    "ball_in_cup_catch",
-    "pendulum_swingup",
-];
 
 fn make(task: &str, obs: ObsMode) -> Env {
     Env::new(EnvConfig {
@@ -57,7 +48,7 @@ fn obs_bytes(o: &ddpg_pixels::obs::Obs) -> Vec<u8> {
 }
 
 fn check(obs: ObsMode, n: usize) {
-    for task in TASKS {
+    for task in task_names() {
         let a = episode(task, obs, 7, n);
         let b = episode(task, obs, 7, n);
         assert_eq!(a.0, b.0, "{task} {obs:?}: rewards differ for the same seed");

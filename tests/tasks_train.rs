@@ -84,6 +84,11 @@ fn smoke(task: &str, obs: &str, repeat: u64) {
             "{task} {obs}: no {ck} checkpoint"
         );
     }
+    assert_eq!(
+        summary["gl"].is_null(),
+        obs == "state",
+        "{task} {obs}: {summary}"
+    );
     if obs == "pixels" {
         assert_eq!(summary["gl"], "egl", "{task}: {summary}");
         let gif = dir.join("videos/eval_00002000.gif");

@@ -391,21 +391,32 @@ pub fn expand_run_dirs(args: &[PathBuf]) -> Result<Vec<PathBuf>, CompareError> {
             out.push(a.clone());
             continue;
         }
-        let mut found: Vec<PathBuf> = std::fs::read_dir(a)
-            .map_err(|e| CompareError::Input(format!("cannot read {}: {e}", a.display())))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.join("config.toml").is_file())
-            .collect();
+        let mut found = entries(a, "", |p| p.join("config.toml").is_file())?;
         if found.is_empty() {
             return Err(CompareError::Input(format!(
                 "{} is neither a run directory nor a folder of run directories",
                 a.display()
             )));
         }
-        found.sort();
         out.append(&mut found);
     }
     Ok(out)
+}
+
+/// The entries of folder `dir` that `keep` accepts, in name order; `what` names the argument
+/// in the message when the folder cannot be read.
+fn entries(
+    dir: &Path,
+    what: &str,
+    keep: impl Fn(&Path) -> bool,
+) -> Result<Vec<PathBuf>, CompareError> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| CompareError::Input(format!("cannot read {what}{}: {e}", dir.display())))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| keep(p))
+        .collect();
+    v.sort();
+    Ok(v)
 }
 
 /// The group's scores at `step`, summarised over its seeds (mean, sample std, IQM and its 95%
@@ -560,20 +571,15 @@ impl Anchor {
 /// per agent and task.
 pub fn read_anchors(path: &Path) -> Result<Vec<Anchor>, CompareError> {
     if path.is_dir() {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(path)
-            .map_err(|e| {
-                CompareError::Input(format!("cannot read --anchor {}: {e}", path.display()))
-            })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "csv"))
-            .collect();
+        let files = entries(path, "--anchor ", |p| {
+            p.extension().is_some_and(|x| x == "csv")
+        })?;
         if files.is_empty() {
             return Err(CompareError::Input(format!(
                 "--anchor {}: the folder holds no .csv file",
                 path.display()
             )));
         }
-        files.sort();
         let mut out = Vec::new();
         for f in files {
             out.extend(read_anchor_csv(&f)?);
