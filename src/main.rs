@@ -35,6 +35,13 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Output piped into a reader that stops early (`| head`) ends the process quietly, as it
+    // does other command-line tools, instead of failing in `print!`. Nothing here writes to a
+    // pipe of its own: sweep children write to log files.
+    // SAFETY: restoring the default disposition of one signal, before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     ddpg_pixels::alloc::keep_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let cli = Cli::parse();

@@ -589,6 +589,15 @@ pub fn read_anchors(path: &Path) -> Result<Vec<Anchor>, CompareError> {
     read_anchor_csv(path)
 }
 
+/// The registry's name of a task named `name` in a published CSV: DrQ-v2's CSVs call
+/// `ball_in_cup_catch` `cup_catch`; every other name is the same.
+fn registry_name(name: &str) -> &str {
+    match name {
+        "cup_catch" => "ball_in_cup_catch",
+        n => n,
+    }
+}
+
 fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
     let text = std::fs::read_to_string(path).map_err(|e| {
         CompareError::Input(format!("cannot read --anchor {}: {e}", path.display()))
@@ -611,7 +620,9 @@ fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
             f.get(cf).and_then(|v| v.parse::<f64>().ok()),
             f.get(cr).and_then(|v| v.parse::<f64>().ok()),
         ) {
-            let task = ct.and_then(|c| f.get(c)).map(|t| t.trim().to_string());
+            let task = ct
+                .and_then(|c| f.get(c))
+                .map(|t| registry_name(t.trim()).to_string());
             by.entry((a.trim().to_string(), task))
                 .or_default()
                 .entry(fr as u64)
@@ -897,8 +908,15 @@ mod tests {
         )
         .unwrap();
         std::fs::write(anchors.join("notes.txt"), "not a csv").unwrap();
+        // DrQ-v2's name for ball_in_cup_catch.
+        std::fs::write(
+            anchors.join("c.csv"),
+            "agent,task,frame,episode_reward\nDrQ-v2,cup_catch,100000,7\n",
+        )
+        .unwrap();
         let read = read_anchors(&anchors).unwrap();
-        assert_eq!(read.len(), 3, "one anchor per agent and task: {read:?}");
+        assert_eq!(read.len(), 4, "one anchor per agent and task: {read:?}");
+        assert!(read[3].applies_to("ball_in_cup_catch"), "{read:?}");
         assert!(read[0].applies_to("cartpole_swingup") && !read[0].applies_to("walker_walk"));
         // 101k is 1k after the 100k rows, within 101k / 20; 50k has none.
         assert_eq!(
