@@ -645,12 +645,8 @@ impl Agent {
         };
         // Small per-sample inputs in one upload: reward, discount, action, target noise.
         let smoothing = self.cfg.target_noise > 0.0;
-        // One draw of the smoothing noise per target copy.
-        let copies = if self.cfg.augment && self.obs.is_pixels() {
-            self.cfg.augment_k
-        } else {
-            1
-        };
+        // One draw of the smoothing noise per copy of the next observations.
+        let copies = (next_obs.size()[0] / b) as usize;
         let mut small = Vec::with_capacity(n * (2 + (1 + copies) * self.action_dim));
         small.extend_from_slice(&batch.reward);
         small.extend_from_slice(&batch.discount);
