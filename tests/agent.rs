@@ -133,7 +133,8 @@ fn check_routing(cfg: &AgentConfig, obs: ObsSpec) {
         assert!(same(&a[1], &b[1]), "critic loss moved target {n}");
     }
 
-    // Soft update: targets move by exactly tau * (online - target); online untouched.
+    // Soft update: targets move by exactly their rate (tau, or encoder_tau for the encoders)
+    // times (online - target); online untouched.
     agent
         .update_parts(&batch, 0, parts(false, false, true), true)
         .unwrap();
@@ -141,12 +142,19 @@ fn check_routing(cfg: &AgentConfig, obs: ObsSpec) {
     for n in &names {
         let (a, b) = (group(&s2, n), group(&s3, n));
         assert!(same(&a[0], &b[0]), "soft update moved online {n}");
+        let encoder = n == "encoder" || n == "actor_encoder";
+        let rate = if encoder && cfg.encoder_tau > 0.0 {
+            cfg.encoder_tau
+        } else {
+            cfg.tau
+        };
+        assert_eq!(cfg.target_rate(n), rate, "{n}: target_rate");
         if a[0].numel() > 0 {
-            let expected = &a[1] + (&a[0] - &a[1]) * cfg.tau;
+            let expected = &a[1] + (&a[0] - &a[1]) * rate;
             let err = (&b[1] - &expected).abs().max().double_value(&[]);
             assert!(err < 1e-7, "{n}: target off by {err}");
         }
-        assert!(same(&b[1], &a[1].lerp(&a[0], cfg.tau)), "{n}: not the lerp");
+        assert!(same(&b[1], &a[1].lerp(&a[0], rate)), "{n}: not the lerp");
         if a[0].numel() > 0 {
             assert!(!same(&a[1], &b[1]), "{n}: target did not move");
         }
@@ -213,6 +221,52 @@ fn gradient_routing_pixels_separate_encoders_batch_norm() {
     c.batch_norm = true;
     c.twin_critics = false;
     check_routing(&c, px(9, 20, 20));
+}
+
+#[test]
+fn encoder_tau_sets_the_target_encoders_rate_only() {
+    threads();
+    let mut c = small_pixel_cfg();
+    c.encoder_tau = 0.05;
+    check_routing(&c, px(9, 20, 20));
+    let mut c = small_pixel_cfg();
+    c.separate_encoders = true;
+    c.encoder_tau = 0.2;
+    check_routing(&c, px(9, 20, 20));
+
+    // At 1 the target encoder is the online one after each update; the critic's target is not.
+    let mut c = small_pixel_cfg();
+    c.encoder_tau = 1.0;
+    let obs = px(9, 20, 20);
+    let mut agent = Agent::new(&c, obs, 2, Device::Cpu, 1).unwrap();
+    let mut rng = AgentRng::new(5);
+    let batch = random_batch(&mut rng, obs, 2, 8);
+    for _ in 0..3 {
+        agent.update(&batch, 0).unwrap();
+    }
+    let s = snapshot(&agent);
+    let enc = group(&s, "encoder");
+    assert!(
+        same(&enc[0], &enc[1]),
+        "target encoder is not the online one"
+    );
+    let critic = group(&s, "critic");
+    assert!(
+        !same(&critic[0], &critic[1]),
+        "critic target followed at rate 1"
+    );
+
+    // Out of range is a config error; 0 (the default) is tau.
+    for bad in [-0.1, 1.5, f64::NAN] {
+        c.encoder_tau = bad;
+        assert!(
+            Agent::new(&c, obs, 2, Device::Cpu, 1).is_err(),
+            "{bad} accepted"
+        );
+    }
+    let d = AgentConfig::preset(Preset::Default, true);
+    assert_eq!(d.encoder_tau, 0.0);
+    assert_eq!(d.target_rate("encoder"), d.tau);
 }
 
 #[test]

@@ -95,6 +95,12 @@ pub struct AgentConfig {
     pub critic_weight_decay: f64,
     /// Soft target update rate: `theta' <- tau * theta + (1 - tau) * theta'`.
     pub tau: f64,
+    /// Soft update rate of the target encoders (conv layers and trunk), which feed the TD
+    /// target; 0 = `tau`, as the critic and actor targets. DrQ uses 0.05 beside a critic tau
+    /// of 0.01; 1 makes the target encoder a copy of the online one after every update.
+    /// Missing from a config file = 0, so older run directories read back as they ran.
+    #[serde(default)]
+    pub encoder_tau: f64,
     /// Weight of `mean(pre^2)` added to the actor loss, `pre` the actor's output before its
     /// tanh (SAC v1's mean regulariser, 1e-3). It only matters where the tanh saturates: there
     /// `dQ/da * (1 - mu^2)` vanishes, Adam's normalisation keeps stepping the actor outwards, and
@@ -291,6 +297,7 @@ impl AgentConfig {
             adam_eps: 1e-8,
             critic_weight_decay: 1e-2,
             tau: 1e-3,
+            encoder_tau: 0.0,
             actor_pre_tanh_l2: 0.0,
             reward_scale: if pixels { 0.1 } else { 1.0 },
             policy_delay: 1,
@@ -343,6 +350,7 @@ impl AgentConfig {
             adam_eps: 1e-8,
             critic_weight_decay: 0.0,
             tau: 0.01,
+            encoder_tau: 0.0,
             actor_pre_tanh_l2: 1e-3,
             reward_scale: if pixels { 0.1 } else { 1.0 },
             policy_delay: 1,
@@ -404,11 +412,27 @@ impl AgentConfig {
         Ok(cfg)
     }
 
+    /// The soft update rate of a parameter group's target (the names of `Agent::groups`):
+    /// `encoder_tau` for `encoder` and `actor_encoder` when it is set, `tau` otherwise.
+    pub fn target_rate(&self, group: &str) -> f64 {
+        if group.ends_with("encoder") && self.encoder_tau > 0.0 {
+            self.encoder_tau
+        } else {
+            self.tau
+        }
+    }
+
     /// Checks value ranges; called by `Agent::new`.
     pub fn validate(&self) -> Result<(), AgentError> {
         let bad = |m: String| Err(AgentError::Config(m));
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return bad(format!("tau must be in (0, 1], got {}", self.tau));
+        }
+        if !(0.0..=1.0).contains(&self.encoder_tau) {
+            return bad(format!(
+                "encoder_tau must be in [0, 1] (0 = tau), got {}",
+                self.encoder_tau
+            ));
         }
         if !(self.actor_lr > 0.0 && self.critic_lr > 0.0) {
             return bad("learning rates must be > 0".into());

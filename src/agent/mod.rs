@@ -932,11 +932,19 @@ impl Agent {
         loss.detach()
     }
 
-    /// Soft update of every group's target towards its online parameters (rate `tau`).
+    /// Soft update of every group's target towards its online parameters, at the group's
+    /// [`AgentConfig::target_rate`]: `encoder_tau` for the encoders when set, else `tau`.
     fn soft_update_targets(&mut self) {
-        let tau = self.cfg.tau;
-        for (_, g) in self.groups_mut() {
-            g.soft_update(tau);
+        let (tau, encoder_tau) = (
+            self.cfg.target_rate("critic"),
+            self.cfg.target_rate("encoder"),
+        );
+        for (name, g) in self.groups_mut() {
+            g.soft_update(if name.ends_with("encoder") {
+                encoder_tau
+            } else {
+                tau
+            });
         }
     }
 
