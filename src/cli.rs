@@ -424,7 +424,7 @@ pub struct CompareArgs {
     /// Env steps at which to report returns (comma-separated).
     #[arg(long, default_value = "50000,100000", value_delimiter = ',')]
     pub at: Vec<u64>,
-    /// Published curves to report and plot beside ours: a CSV (columns agent, frame, episode_reward, optionally task and seed) or a folder of them, e.g. results/anchors/. Repeatable. A CSV with a task column stands beside that task's runs only.
+    /// Curves to report and plot beside ours: a CSV of published curves (columns agent, frame, episode_reward, optionally task and seed), the curves.csv of an earlier compare (a saved result, e.g. results/curves.csv), or a folder of such CSVs, e.g. results/anchors/. Repeatable. A CSV with a task column stands beside that task's runs only.
     #[arg(long)]
     pub anchor: Vec<PathBuf>,
     /// Where to write compare.md, curves.csv (per seed: env step, eval return) and the plots: compare.png, or compare_TASK.png per task for runs of several tasks.

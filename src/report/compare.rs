@@ -128,11 +128,21 @@ impl Comparison {
                  within each task.",
             );
         }
-        if anchors
+        let shown: BTreeSet<bool> = anchors
             .iter()
-            .any(|a| self.tasks.iter().any(|t| a.applies_to(t)))
-        {
-            md.push_str(" Published rows: the anchor CSV's seeds at the same env step.");
+            .filter(|a| self.tasks.iter().any(|t| a.applies_to(t)))
+            .map(|a| a.source == AnchorSource::Published)
+            .collect();
+        let rows = match (shown.contains(&true), shown.contains(&false)) {
+            (true, true) => Some("Published and saved rows"),
+            (true, false) => Some("Published rows"),
+            (false, true) => Some("Saved rows"),
+            (false, false) => None,
+        };
+        if let Some(rows) = rows {
+            md.push_str(&format!(
+                " {rows}: the anchor CSV's seeds at the same env step, by the runs' rule."
+            ));
         }
         md.push('\n');
         md
@@ -143,10 +153,10 @@ impl Comparison {
     /// over the tasks each column has.
     fn overview(&self, step: u64, anchors: &[Anchor]) -> String {
         let settings: BTreeSet<&str> = self.groups.values().map(|g| g.setting.as_str()).collect();
-        let agents: BTreeSet<&str> = anchors
+        let agents: BTreeSet<String> = anchors
             .iter()
             .filter(|a| self.tasks.iter().any(|t| a.applies_to(t)))
-            .map(|a| a.agent.as_str())
+            .map(Anchor::name)
             .collect();
         let mut md = format!(
             "### Return at {}k env steps: mean ± std (seeds)\n\n| task |",
@@ -156,7 +166,7 @@ impl Comparison {
             md.push_str(&format!(" ours: {s} |"));
         }
         for a in &agents {
-            md.push_str(&format!(" {a} (published) |"));
+            md.push_str(&format!(" {a} |"));
         }
         md.push_str("\n|---|");
         for _ in 0..settings.len() + agents.len() {
@@ -176,7 +186,7 @@ impl Comparison {
             let published = agents.iter().map(|ag| {
                 anchors
                     .iter()
-                    .find(|a| a.agent == *ag && a.applies_to(task))
+                    .find(|a| a.name() == *ag && a.applies_to(task))
                     .and_then(|a| a.value_at(step))
             });
             for (col, v) in ours.chain(published).enumerate() {
@@ -286,7 +296,7 @@ impl Comparison {
                 .filter_map(|&s| a.value_at(s).map(|v| v.values.len()))
                 .max()
                 .unwrap_or(0);
-            md.push_str(&format!("| {} (published) | {seeds} |", a.agent));
+            md.push_str(&format!("| {} | {seeds} |", a.name()));
             for &s in at {
                 md.push_str(&cells(a.value_at(s)));
             }
@@ -295,21 +305,24 @@ impl Comparison {
         md
     }
 
-    /// Every seed's evaluations: group, seed, run, env step, eval return mean and std.
+    /// Every seed's evaluations: group, seed, run, env step, eval return mean and std, task.
+    /// `--anchor` reads it back as a saved result.
     pub fn curves_csv(&self) -> String {
-        let mut csv = String::from("group,seed,run,env_step,eval_return_mean,eval_return_std\n");
+        let mut csv =
+            String::from("group,seed,run,env_step,eval_return_mean,eval_return_std,task\n");
         for g in self.groups.values() {
             for (seed, dir, rows, _) in &g.runs {
                 for r in rows {
                     csv.push_str(&format!(
-                        "{},{seed},{},{},{:.3},{:.3}\n",
+                        "{},{seed},{},{},{:.3},{:.3},{}\n",
                         g.label,
                         dir.file_name()
                             .map(|n| n.to_string_lossy().into_owned())
                             .unwrap_or_default(),
                         r.step,
                         r.mean,
-                        r.std
+                        r.std,
+                        g.task
                     ));
                 }
             }
@@ -521,31 +534,58 @@ pub fn group_curve(g: &Group) -> Curve {
     }
 }
 
-/// One published agent's scores on one task, from an anchor CSV: every row's score by env
-/// step (one per seed where the CSV has a row per seed).
+/// Where an anchor's scores come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AnchorSource {
+    /// A published curve (columns agent, frame, episode_reward).
+    Published,
+    /// The `curves.csv` of an earlier `compare` (columns group, env_step, eval_return_mean):
+    /// a result whose run directories may be gone.
+    Saved,
+}
+
+/// One published agent's (or one saved group's) scores on one task, from an anchor CSV: each
+/// seed's score by env step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Anchor {
-    /// The agent (the `agent` column), e.g. "DrQ-v2".
+    /// The agent (the `agent` column), e.g. "DrQ-v2"; for a saved result, the group's setting
+    /// ("pixels / default").
     pub agent: String,
+    /// Published or saved.
+    pub source: AnchorSource,
     /// The task (the `task` column); `None` when the CSV has no such column: it then stands
     /// beside the runs of every task.
     pub task: Option<String>,
-    /// Env step (the `frame` column) to the scores at it, in the CSV's order.
-    pub scores: BTreeMap<u64, Vec<f64>>,
+    /// Per seed (the `seed` column, in the CSV's order of first appearance; without one, the
+    /// k-th row at each step is the k-th seed), env step (`frame` or `env_step`) to score.
+    pub seeds: Vec<BTreeMap<u64, f64>>,
 }
 
 impl Anchor {
+    /// Its name in tables and plots: "DrQ-v2 (published)", "pixels / default (saved)".
+    pub fn name(&self) -> String {
+        match self.source {
+            AnchorSource::Published => format!("{} (published)", self.agent),
+            AnchorSource::Saved => format!("{} (saved)", self.agent),
+        }
+    }
+
     /// Whether it stands beside runs of `task`.
     pub fn applies_to(&self, task: &str) -> bool {
         self.task.as_deref().is_none_or(|t| t == task)
     }
 
-    /// Its curve: the mean and sample std of the scores at each step.
+    /// Its curve: the mean and sample std of the seeds' scores at each step.
     pub fn curve(&self) -> Curve {
+        let mut at: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+        for seed in &self.seeds {
+            for (&step, &v) in seed {
+                at.entry(step).or_default().push(v);
+            }
+        }
         Curve {
-            label: format!("{} (published)", self.agent),
-            points: self
-                .scores
+            label: self.name(),
+            points: at
                 .iter()
                 .map(|(&s, v)| {
                     let (mean, std) = stats::mean_sample_std(v);
@@ -555,20 +595,25 @@ impl Anchor {
         }
     }
 
-    /// Its scores at `step`, by the rule of [`value_at`]: the last step at or before `step`
-    /// and at most `step / 20` before it.
+    /// Its scores at `step` by the rule of [`value_at`]: each seed's last score at or before
+    /// `step` and at most `step / 20` before it.
     pub fn value_at(&self, step: u64) -> Option<stats::Summary> {
-        let (&at, v) = self.scores.range(..=step).next_back()?;
-        if at + step / 20 < step {
-            return None;
-        }
-        stats::Summary::of(v.clone())
+        let vals: Vec<f64> = self
+            .seeds
+            .iter()
+            .filter_map(|s| {
+                let (&at, &v) = s.range(..=step).next_back()?;
+                (at + step / 20 >= step).then_some(v)
+            })
+            .collect();
+        stats::Summary::of(vals)
     }
 }
 
-/// Read the published curves of `path`: a CSV (columns agent, frame, episode_reward, and
-/// optionally task) or a folder, whose `*.csv` files are read in name order. One [`Anchor`]
-/// per agent and task.
+/// Read the anchors of `path`: a CSV or a folder, whose `*.csv` files are read in name order.
+/// A CSV is either published curves (columns agent, frame, episode_reward, and optionally
+/// task) or the `curves.csv` of an earlier `compare` (group, env_step, eval_return_mean, and
+/// task where it has one), a saved result. One [`Anchor`] per agent (or group) and task.
 pub fn read_anchors(path: &Path) -> Result<Vec<Anchor>, CompareError> {
     if path.is_dir() {
         let files = entries(path, "--anchor ", |p| {
@@ -605,14 +650,23 @@ fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let col = |n: &str| header.iter().position(|h| h.trim() == n);
-    let (Some(ca), Some(cf), Some(cr)) = (col("agent"), col("frame"), col("episode_reward")) else {
-        return Err(CompareError::Input(format!(
-            "{}: needs columns agent, frame, episode_reward",
-            path.display()
-        )));
+    let published = (col("agent"), col("frame"), col("episode_reward"));
+    let saved = (col("group"), col("env_step"), col("eval_return_mean"));
+    let ((ca, cf, cr), source) = match (published, saved) {
+        ((Some(a), Some(f), Some(r)), _) => ((a, f, r), AnchorSource::Published),
+        (_, (Some(g), Some(s), Some(r))) => ((g, s, r), AnchorSource::Saved),
+        _ => {
+            return Err(CompareError::Input(format!(
+                "{}: needs columns agent, frame, episode_reward (published curves) or group, \
+                 env_step, eval_return_mean (the curves.csv of compare)",
+                path.display()
+            )));
+        }
     };
-    let ct = col("task");
-    let mut by: BTreeMap<(String, Option<String>), BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
+    let (ct, cs) = (col("task"), col("seed"));
+    // (name, task) -> seed -> step -> score, seeds in order of first appearance.
+    type Seeds = Vec<(String, BTreeMap<u64, f64>)>;
+    let mut by: BTreeMap<(String, Option<String>), Seeds> = BTreeMap::new();
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
         if let (Some(a), Some(fr), Some(r)) = (
@@ -623,25 +677,47 @@ fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
             let task = ct
                 .and_then(|c| f.get(c))
                 .map(|t| registry_name(t.trim()).to_string());
-            by.entry((a.trim().to_string(), task))
-                .or_default()
-                .entry(fr as u64)
-                .or_default()
-                .push(r);
+            // A saved group of several tasks is labelled "TASK: setting"; the task is its own
+            // column, so the name is the setting.
+            let a = a.trim();
+            let name = match &task {
+                Some(t) if source == AnchorSource::Saved => {
+                    a.strip_prefix(&format!("{t}: ")).unwrap_or(a)
+                }
+                _ => a,
+            };
+            let seeds = by.entry((name.to_string(), task)).or_default();
+            let step = fr as u64;
+            let seed = match cs.and_then(|c| f.get(c)) {
+                Some(s) => s.trim().to_string(),
+                // Without a seed column: the first seed lacking this step.
+                None => seeds
+                    .iter()
+                    .find(|(_, m)| !m.contains_key(&step))
+                    .map(|(k, _)| k.clone())
+                    .unwrap_or_else(|| format!("#{}", seeds.len())),
+            };
+            match seeds.iter_mut().find(|(k, _)| *k == seed) {
+                Some((_, m)) => {
+                    m.insert(step, r);
+                }
+                None => seeds.push((seed, BTreeMap::from([(step, r)]))),
+            }
         }
     }
     if by.is_empty() {
         return Err(CompareError::Input(format!(
-            "{}: no rows with an agent, a frame and an episode_reward",
+            "{}: no rows with a name, a step and a score",
             path.display()
         )));
     }
     Ok(by
         .into_iter()
-        .map(|((agent, task), scores)| Anchor {
+        .map(|((agent, task), seeds)| Anchor {
             agent,
+            source,
             task,
-            scores,
+            seeds: seeds.into_iter().map(|(_, m)| m).collect(),
         })
         .collect())
 }
@@ -877,6 +953,43 @@ mod tests {
             !md.contains("Over tasks") && !md.contains("Published"),
             "{md}"
         );
+
+        // That curves.csv read back as a saved result gives the same rows as the runs did.
+        let saved = read_anchors(&out.join("curves.csv")).unwrap();
+        assert_eq!(saved.len(), 2, "{saved:?}");
+        assert!(saved.iter().all(|a| a.source == AnchorSource::Saved));
+        assert_eq!(saved[0].name(), "pixels / default (saved)");
+        assert_eq!(saved[0].task.as_deref(), Some("cartpole_swingup"));
+        let out2 = tmp.path().join("out2");
+        crate::cli::compare(&crate::cli::CompareArgs {
+            runs: vec![runs[3].clone()],
+            at: vec![10_000, 100_000],
+            anchor: vec![out.join("curves.csv")],
+            out: out2.clone(),
+        })
+        .unwrap();
+        let md2 = std::fs::read_to_string(out2.join("compare.md")).unwrap();
+        let row = md2
+            .lines()
+            .find(|l| l.starts_with("| pixels / default (saved) |"))
+            .unwrap_or_else(|| panic!("{md2}"));
+        assert!(
+            row.contains("| 3 | 110 ± 10 (100, 120, 110) | 110 [100, 120] |"),
+            "{row}"
+        );
+        assert!(row.contains("| 600 ± 141 (700, 500) |"), "{row}");
+        assert!(md2.contains(" Saved rows: "), "{md2}");
+        // A curves.csv without a task column stands beside every task's runs.
+        let old = tmp.path().join("old.csv");
+        std::fs::write(
+            &old,
+            "group,seed,run,env_step,eval_return_mean,eval_return_std\n\
+             pixels / default,1,r1,100000,700,5\npixels / default,2,r2,100000,500,5\n",
+        )
+        .unwrap();
+        let a = read_anchors(&old).unwrap();
+        assert_eq!((a.len(), a[0].task.clone()), (1, None));
+        assert_eq!(a[0].value_at(100_000).unwrap().values, vec![700.0, 500.0]);
     }
 
     #[test]
@@ -985,6 +1098,23 @@ mod tests {
         assert!(out.join("compare_walker_walk.png").is_file());
         assert!(!out.join("compare.png").exists());
         assert!(!out.join("compare_cheetah_run.png").exists());
+        // The curves.csv of runs of several tasks reads back per task, named by the setting.
+        let saved = read_anchors(&out.join("curves.csv")).unwrap();
+        let names: Vec<(String, Option<String>)> =
+            saved.iter().map(|a| (a.name(), a.task.clone())).collect();
+        assert_eq!(
+            names,
+            [
+                ("pixels / default (saved)", "cartpole_swingup"),
+                ("pixels / default (saved)", "walker_walk"),
+                ("state / default (saved)", "walker_walk"),
+            ]
+            .map(|(n, t)| (n.to_string(), Some(t.to_string())))
+        );
+        assert_eq!(
+            saved[0].value_at(100_000).unwrap().values,
+            vec![600.0, 800.0]
+        );
         // A folder without CSVs is bad input.
         let empty = tmp.path().join("empty");
         std::fs::create_dir_all(&empty).unwrap();
