@@ -158,8 +158,9 @@ fn updates(c: &mut Criterion) {
     bench_update(c, "default_pixel", &dp, PIXELS, 64);
     bench_update(c, "default_pixel", &dp, PIXELS, 128);
     bench_update(c, "default_pixel", &dp, PIXELS, 256);
-    // Candidates on the default: DrQ's two shifted copies for the target and the loss, and
-    // DrQ-v2's heads (the actor's own trunk, 1024-wide layers).
+    // Candidates on the default: DrQ's batch (512), DrQ's two shifted copies for the target
+    // and the loss, and DrQ-v2's heads (the actor's own trunk, 1024-wide layers).
+    bench_update(c, "default_pixel", &dp, PIXELS, 512);
     let mut drq = dp.clone();
     drq.augment_k = 2;
     drq.augment_m = 2;

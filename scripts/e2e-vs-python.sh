@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # End to end, interleaved (this kind of VM drifts by up to 25% from minute to minute): ROUNDS
 # rounds of the Python loop (shared/peers/torch_dmc_loop.py: repeat 8, B=64, 2 threads), ours
-# with one update per agent step (the Python loop's work per step), and ours with the default
-# (two), each ours `train cartpole_swingup --steps 12000 --set threads=2` with the default
-# evaluation and video. Prints env steps/s over the whole wall-clock and without evaluation.
+# with one update of batch 64 per agent step (the Python loop's work per step), and ours with
+# the default (one update of batch 256), each ours `train cartpole_swingup --steps 12000
+# --set threads=2` with the default evaluation and video. Prints env steps/s over the whole wall-clock and without evaluation.
 # Usage: scripts/e2e-vs-python.sh [ROUNDS] [PEER_PYTHON]   (PEER_PYTHON: torch 2.13.0 + dm_control)
 set -euo pipefail
 rounds=${1:-2}
@@ -26,9 +26,9 @@ print(sys.argv[2], 'env steps/s %.1f' % s['env_steps_per_second'],
 for r in $(seq 1 "$rounds"); do
   echo "round $r python: $(MUJOCO_GL=egl "$py" "$peers/torch_dmc_loop.py" --agent-steps 1500 \
     --repeat 8 --batch 64 --threads 2 2>&1 | tail -1)"
-  for ups in 1 2; do
-    "$bin" train cartpole_swingup --steps 12000 --out "$run/u$ups" --force --quiet \
-      --set threads=2 --set updates_per_step=$ups > "$run/u$ups.log" 2>&1
-    summary "$run/u$ups" "round $r ours updates_per_step=$ups:"
+  for batch in 64 256; do
+    "$bin" train cartpole_swingup --steps 12000 --out "$run/b$batch" --force --quiet \
+      --set threads=2 --set agent.batch_size=$batch > "$run/b$batch.log" 2>&1
+    summary "$run/b$batch" "round $r ours, one update of batch $batch per agent step:"
   done
 done

@@ -30,12 +30,13 @@ echo "## Python loop end to end"
 MUJOCO_GL=egl "$py" "$peers/torch_dmc_loop.py" --agent-steps 1500 --repeat 8 --batch 64 --threads 2
 cargo build --release -q
 run=$(mktemp -d)
-# One update per agent step is the Python loop's work per step; the default does two.
-for ups in 1 2; do
-  echo "## ddpg-pixels end to end (default preset, updates_per_step=$ups, 12k env steps, 2 threads)"
-  "$out/release/ddpg-pixels" train cartpole_swingup --out "$run/e2e$ups" --quiet --steps 12000 \
-    --set threads=2 --set eval_episodes=2 --set video_every=0 --set updates_per_step=$ups
-  cat "$run/e2e$ups/summary.json"
+# One update of batch 64 per agent step is the Python loop's work per step; the default does one
+# of batch 256.
+for batch in 64 256; do
+  echo "## ddpg-pixels end to end (default preset, one update of batch $batch per agent step, 12k env steps, 2 threads)"
+  "$out/release/ddpg-pixels" train cartpole_swingup --out "$run/e2e$batch" --quiet --steps 12000 \
+    --set threads=2 --set eval_episodes=2 --set video_every=0 --set agent.batch_size=$batch
+  cat "$run/e2e$batch/summary.json"
 done
 rm -rf "$run"
 echo "## load after: $(cut -d' ' -f1-3 /proc/loadavg)"
