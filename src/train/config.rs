@@ -60,7 +60,7 @@ impl TrainConfig {
     /// A preset for a task and observation mode.
     pub fn preset(preset: Preset, task: &str, obs: ObsMode) -> TrainConfig {
         let pixels = obs == ObsMode::Pixels;
-        let agent = AgentConfig::preset(preset, pixels);
+        let mut agent = AgentConfig::preset(preset, pixels);
         let base_env = EnvConfig {
             task: task.to_string(),
             obs,
@@ -91,6 +91,12 @@ impl TrainConfig {
                 100_000,
             ),
         };
+        if preset == Preset::Default && pixels {
+            // From pixels, 1000 agent steps of uniform random actions before the first update
+            // (DrQ's seed steps): 8000 env steps on cartpole (repeat 8). State keeps 1000 env
+            // steps.
+            agent.warmup_steps = 1000 * env.action_repeat as u64;
+        }
         TrainConfig {
             preset,
             seed: 1,
@@ -284,6 +290,12 @@ mod tests {
         assert_eq!(c.agent.batch_size, 256);
         let s = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::State);
         assert_eq!((s.env.action_repeat, s.updates_per_step), (2, 1));
+        // Warm-up: 1000 agent steps from pixels at each task's repeat, 1000 env steps from state.
+        assert_eq!((c.agent.warmup_steps, s.agent.warmup_steps), (8000, 1000));
+        let w = TrainConfig::preset(Preset::Default, "walker_walk", ObsMode::Pixels);
+        assert_eq!((w.env.action_repeat, w.agent.warmup_steps), (2, 2000));
+        let r = TrainConfig::preset(Preset::Default, "reacher_easy", ObsMode::Pixels);
+        assert_eq!((r.env.action_repeat, r.agent.warmup_steps), (4, 4000));
         let c2 = c
             .with_sets(&[
                 "agent.batch_size=64".into(),
