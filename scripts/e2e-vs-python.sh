@@ -3,7 +3,8 @@
 # rounds of the Python loop (shared/peers/torch_dmc_loop.py: repeat 8, B=64, 2 threads), ours
 # with one update of batch 64 per agent step (the Python loop's work per step), and ours with
 # the default (one update of batch 256), each ours `train cartpole_swingup --steps 12000
-# --set threads=2` with the default evaluation and video. Prints env steps/s over the whole wall-clock and without evaluation.
+# --set threads=2` with the default evaluation and video. Prints env steps/s over the whole
+# wall-clock and without evaluation.
 # Usage: scripts/e2e-vs-python.sh [ROUNDS] [PEER_PYTHON]   (PEER_PYTHON: torch 2.13.0 + dm_control)
 set -euo pipefail
 rounds=${1:-2}

@@ -33,7 +33,8 @@ run=$(mktemp -d)
 # One update of batch 64 per agent step is the Python loop's work per step; the default does one
 # of batch 256.
 for batch in 64 256; do
-  echo "## ddpg-pixels end to end (default preset, one update of batch $batch per agent step, 12k env steps, 2 threads)"
+  echo "## ddpg-pixels end to end (default preset, one update of batch $batch per agent step," \
+    "12k env steps, 2 threads)"
   "$out/release/ddpg-pixels" train cartpole_swingup --out "$run/e2e$batch" --quiet --steps 12000 \
     --set threads=2 --set eval_episodes=2 --set video_every=0 --set agent.batch_size=$batch
   cat "$run/e2e$batch/summary.json"

@@ -279,8 +279,9 @@ impl AgentConfig {
     /// bounds, see [`AgentConfig::actor_pre_tanh_l2`]), twin critics, target smoothing following
     /// the exploration std (clip 0.3), Gaussian exploration 1.0 -> 0.1 over 50k steps, tau 0.01,
     /// lr 3e-4 both, batch 256, reward scale 0.1 (pixels) / 1 (state), no weight decay, no batch
-    /// norm, 1000 warm-up env steps (the train preset makes it 1000 agent steps from pixels), replay 1e6 (pixels 1e5), precision `auto` (bf16 where the
-    /// hardware has it), channels-last convs.
+    /// norm, 1000 warm-up env steps (the train preset makes it 1000 agent steps from pixels),
+    /// replay 1e6 (pixels 1e5), precision `auto` (bf16 where the hardware has it),
+    /// channels-last convs.
     pub fn preset(preset: Preset, pixels: bool) -> AgentConfig {
         match preset {
             Preset::Default => Self::default_preset(pixels),

@@ -935,16 +935,13 @@ impl Agent {
     /// Soft update of every group's target towards its online parameters, at the group's
     /// [`AgentConfig::target_rate`]: `encoder_tau` for the encoders when set, else `tau`.
     fn soft_update_targets(&mut self) {
-        let (tau, encoder_tau) = (
-            self.cfg.target_rate("critic"),
-            self.cfg.target_rate("encoder"),
-        );
-        for (name, g) in self.groups_mut() {
-            g.soft_update(if name.ends_with("encoder") {
-                encoder_tau
-            } else {
-                tau
-            });
+        let rates: Vec<f64> = self
+            .groups()
+            .iter()
+            .map(|(name, _)| self.cfg.target_rate(name))
+            .collect();
+        for ((_, g), rate) in self.groups_mut().into_iter().zip(rates) {
+            g.soft_update(rate);
         }
     }
 

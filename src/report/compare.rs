@@ -183,13 +183,13 @@ impl Comparison {
                     .find(|g| &g.task == task && g.setting == *s)
                     .and_then(|g| value_at(g, step))
             });
-            let published = agents.iter().map(|ag| {
+            let anchored = agents.iter().map(|ag| {
                 anchors
                     .iter()
                     .find(|a| a.name() == *ag && a.applies_to(task))
                     .and_then(|a| a.value_at(step))
             });
-            for (col, v) in ours.chain(published).enumerate() {
+            for (col, v) in ours.chain(anchored).enumerate() {
                 match v {
                     Some(v) => {
                         md.push_str(&format!(
