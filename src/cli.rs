@@ -94,12 +94,14 @@ pub struct TrainArgs {
     /// Task name (see `ddpg-pixels tasks`); optional with --resume, where the run directory
     /// names it (a TASK that differs is refused).
     pub task: Option<String>,
-    /// Observation: pixels (3 stacked RGB frames) or state (the task's state vector).
-    #[arg(long, default_value = "pixels")]
-    pub obs: ObsMode,
-    /// Hyperparameter preset: default (tuned for fast CPU learning) or paper (Lillicrap et al. 2016).
-    #[arg(long, default_value = "default", value_parser = parse_value::<Preset>)]
-    pub preset: Preset,
+    /// Observation: pixels (3 stacked RGB frames) or state (the task's state vector)
+    /// [default: pixels].
+    #[arg(long)]
+    pub obs: Option<ObsMode>,
+    /// Hyperparameter preset: default (tuned for fast CPU learning) or paper (Lillicrap et al.
+    /// 2016) [default: default].
+    #[arg(long, value_parser = parse_value::<Preset>)]
+    pub preset: Option<Preset>,
     /// Environment (physics) steps to train for, whatever the action repeat [preset: 100000].
     #[arg(long)]
     pub steps: Option<u64>,
@@ -168,7 +170,8 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
         )
     })?;
     crate::env::make_task(task).map_err(input)?;
-    let mut cfg = TrainConfig::preset(a.preset, task, a.obs);
+    let obs = a.obs.unwrap_or(ObsMode::Pixels);
+    let mut cfg = TrainConfig::preset(a.preset.unwrap_or_default(), task, obs);
     if a.smoke {
         cfg.apply_smoke();
     }
@@ -201,11 +204,9 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
             cfg.env.task
         )));
     }
-    if cfg.env.obs != a.obs
-        && a.config.is_none()
-        && a.sets.iter().all(|s| !s.starts_with("env.obs"))
+    if cfg.env.obs != obs && a.config.is_none() && a.sets.iter().all(|s| !s.starts_with("env.obs"))
     {
-        cfg.env.obs = a.obs;
+        cfg.env.obs = obs;
     }
     cfg.validate().map_err(CliError::Input)?;
     Ok(cfg)
@@ -213,16 +214,40 @@ pub fn resolve_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
 
 /// `ddpg-pixels train`.
 pub fn train(a: TrainArgs) -> Result<(), CliError> {
-    if a.resume.is_some() && (!a.sets.is_empty() || a.config.is_some() || a.precision.is_some()) {
-        return Err(CliError::Input(
-            "--set, --config and --precision do not apply with --resume: a resumed run keeps the \
-             settings in its config.toml (--steps may extend it)"
-                .into(),
-        ));
+    if a.resume.is_some() {
+        let given: Vec<&str> = [
+            ("--set", !a.sets.is_empty()),
+            ("--config", a.config.is_some()),
+            ("--precision", a.precision.is_some()),
+            ("--obs", a.obs.is_some()),
+            ("--preset", a.preset.is_some()),
+            ("--seed", a.seed.is_some()),
+            ("--out", a.out.is_some()),
+            ("--force", a.force),
+            ("--gl", a.gl.is_some()),
+            ("--device", a.device.is_some()),
+            ("--smoke", a.smoke),
+        ]
+        .into_iter()
+        .filter_map(|(flag, on)| on.then_some(flag))
+        .collect();
+        if !given.is_empty() {
+            return Err(CliError::Input(format!(
+                "{} do not apply with --resume: a resumed run continues in its own directory with \
+                 the settings in its config.toml (--steps may extend it)",
+                given.join(", ")
+            )));
+        }
     }
     let mut trainer = match &a.resume {
         Some(dir) => {
-            let t = Trainer::resume(dir, a.steps, a.task.as_deref(), a.quiet)?;
+            let t = match Trainer::resume(dir, a.steps, a.task.as_deref(), a.quiet) {
+                Err(TrainError::Complete(m)) => {
+                    eprintln!("{m}");
+                    return Ok(());
+                }
+                r => r?,
+            };
             eprintln!(
                 "resuming {} from env step {} of {}",
                 dir.display(),
@@ -434,6 +459,15 @@ pub struct CompareArgs {
 
 /// `ddpg-pixels compare`: the report of [`crate::report::compare`] over the runs.
 pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
+    let mut at = a.at.clone();
+    at.sort_unstable();
+    at.dedup();
+    if at.len() != a.at.len() || at.first() == Some(&0) {
+        return Err(CliError::Input(format!(
+            "--at {:?}: the steps must be distinct and above 0",
+            a.at
+        )));
+    }
     let runs = compare::expand_run_dirs(&a.runs)?;
     let mut loaded = Vec::with_capacity(runs.len());
     for run in runs {
@@ -442,7 +476,27 @@ pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
     }
     let cmp = Comparison::of_runs(loaded)?;
     let mut anchors = Vec::new();
+    // The report's own curves.csv may not be one of its inputs: writing it would lose them.
+    let own = std::fs::canonicalize(a.out.join("curves.csv")).ok();
     for p in &a.anchor {
+        let files = if p.is_dir() {
+            std::fs::read_dir(p)
+                .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
+                .unwrap_or_default()
+        } else {
+            vec![p.clone()]
+        };
+        if let Some(own) = &own
+            && files
+                .iter()
+                .any(|f| std::fs::canonicalize(f).ok().as_ref() == Some(own))
+        {
+            return Err(CliError::Input(format!(
+                "--anchor {} includes {}, which this report would overwrite; pick another --out",
+                p.display(),
+                own.display()
+            )));
+        }
         anchors.extend(compare::read_anchors(p)?);
     }
     let report = compare::write_report(&cmp, &a.at, &anchors, &a.out)?;

@@ -860,9 +860,7 @@ fn resume_args(run: &RunSpec, spec: &SweepSpec) -> Vec<String> {
 
 /// Where a run stands: complete, resumable or new (see [`RunStatus`]).
 pub fn status(run: &RunSpec) -> RunStatus {
-    let dir = RunDir {
-        path: run.dir.clone(),
-    };
+    let dir = RunDir::unlocked(&run.dir);
     if run.dir.join("summary.json").is_file() {
         RunStatus::Complete
     } else if dir.latest().is_some() {

@@ -269,6 +269,59 @@ fn encoder_tau_sets_the_target_encoders_rate_only() {
     assert_eq!(d.target_rate("encoder"), d.tau);
 }
 
+/// TD3's delayed actor (`policy_delay = 2`): the critic moves on every update; the actor and
+/// every target move only on every second update, which alone reports an actor loss. Checked
+/// from state and from pixels (where the encoder's target follows the same turns).
+#[test]
+fn policy_delay_moves_the_actor_and_targets_every_second_update() {
+    threads();
+    for (mut c, obs) in [
+        (
+            AgentConfig::preset(Preset::Default, false),
+            ObsSpec::State { dim: 5 },
+        ),
+        (small_pixel_cfg(), px(9, 20, 20)),
+    ] {
+        c.policy_delay = 2;
+        let mut agent = Agent::new(&c, obs, 2, Device::Cpu, 1).unwrap();
+        let mut rng = AgentRng::new(3);
+        let batch = random_batch(&mut rng, obs, 2, 8);
+        for update in 1..=4 {
+            let before = snapshot(&agent);
+            let stats = agent.update(&batch, 0).unwrap();
+            let after = snapshot(&agent);
+            let actor_turn = update % 2 == 0;
+            assert!(
+                stats.critic_loss.is_some(),
+                "update {update}: no critic loss"
+            );
+            assert_eq!(
+                stats.actor_loss.is_some(),
+                actor_turn,
+                "update {update}: actor loss {:?}",
+                stats.actor_loss
+            );
+            for (name, _) in agent.groups() {
+                let (a, b) = (group(&before, name), group(&after, name));
+                if a[0].numel() == 0 {
+                    continue;
+                }
+                let online_moved = !same(&a[0], &b[0]);
+                let target_moved = !same(&a[1], &b[1]);
+                let expect_online = name != "actor" || actor_turn;
+                assert_eq!(
+                    online_moved, expect_online,
+                    "update {update}: {name} online"
+                );
+                assert_eq!(target_moved, actor_turn, "update {update}: {name} target");
+            }
+        }
+    }
+    let mut c = AgentConfig::preset(Preset::Default, false);
+    c.policy_delay = 0;
+    assert!(Agent::new(&c, ObsSpec::State { dim: 5 }, 2, Device::Cpu, 1).is_err());
+}
+
 #[test]
 fn gradient_routing_state() {
     threads();

@@ -271,8 +271,31 @@ fn eval_repeats_training_and_runs_held_out_seeds() {
     );
 }
 
-/// TD3's delayed actor: updates that skip the actor report no actor loss, and the run finishes
-/// with the actor losses it did compute in the metrics.
+/// MuJoCo's warnings (cheetah's model warns that `settotalmass` is deprecated when `tasks`
+/// compiles it) reach neither the terminal nor a MUJOCO_LOG.TXT in the working directory;
+/// `DDPG_PIXELS_MUJOCO_LOG=1` prints them, which shows the warning is really raised.
+#[test]
+fn mujoco_warnings_stay_off_the_terminal_and_out_of_the_working_directory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let o = bin().arg("tasks").current_dir(tmp.path()).output().unwrap();
+    assert_exit(&o, 0, &["cheetah_run"]);
+    let t = text(&o);
+    assert!(!t.contains("settotalmass"), "warning on the terminal:\n{t}");
+    let log = tmp.path().join("MUJOCO_LOG.TXT");
+    assert!(!log.exists(), "MUJOCO_LOG.TXT written");
+    let o = bin()
+        .arg("tasks")
+        .env("DDPG_PIXELS_MUJOCO_LOG", "1")
+        .current_dir(tmp.path())
+        .output()
+        .unwrap();
+    assert_exit(&o, 0, &["settotalmass"]);
+    assert!(!log.exists(), "MUJOCO_LOG.TXT written with the log printed");
+}
+
+/// TD3's delayed actor end to end: a smoke run with `agent.policy_delay=2` finishes and logs
+/// the actor losses of the updates that ran the actor (which updates those are is checked in
+/// tests/agent.rs).
 #[test]
 fn smoke_state_with_policy_delay_2() {
     let tmp = tempfile::tempdir().unwrap();
@@ -585,6 +608,46 @@ fn bad_inputs_exit_2_with_a_message() {
     assert_exit(&o, 2, &["is not key=value"]);
     let o = run(&["train", "cartpole_swingup", "--set", "actor_sync_every=0"]);
     assert_exit(&o, 2, &["actor_sync_every must be at least 1"]);
+    // Settings that would never train, or train on nonsense, are refused before the run
+    // directory is made.
+    let out = tmp.path().join("never");
+    for (set, message) in [
+        ("updates_per_step=0", "updates_per_step must be at least 1"),
+        (
+            "agent.replay_capacity=4",
+            "larger than agent.replay_capacity 4",
+        ),
+        (
+            "agent.n_step=200",
+            "agent.n_step 200 is longer than an episode (125 agent steps",
+        ),
+        (
+            "agent.actor_lr=inf",
+            "agent.actor_lr must be a finite number, got inf",
+        ),
+        (
+            "agent.reward_scale=nan",
+            "agent.reward_scale must be a finite number, got NaN",
+        ),
+        ("agent.adam_eps=0", "agent.adam_eps must be > 0"),
+        ("agent.std_start=-1", "agent.std_start must be >= 0"),
+        ("env.image_size=9", "conv layer 3 would get a 2x2 input"),
+        (
+            "agent.conv_kernel=40",
+            "conv layer 2 would get a 13x13 input",
+        ),
+    ] {
+        let o = run(&[
+            "train",
+            "cartpole_swingup",
+            "--set",
+            set,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_exit(&o, 2, &[message]);
+        assert!(!out.exists(), "{set}: a run directory was left");
+    }
     let o = run(&[
         "train",
         "cartpole_swingup",
@@ -593,11 +656,7 @@ fn bad_inputs_exit_2_with_a_message() {
         "--set",
         "threads=2",
     ]);
-    assert_exit(
-        &o,
-        2,
-        &["--set, --config and --precision do not apply with --resume"],
-    );
+    assert_exit(&o, 2, &["--set do not apply with --resume"]);
     let o = run(&[
         "train",
         "cartpole_swingup",
@@ -606,10 +665,26 @@ fn bad_inputs_exit_2_with_a_message() {
         "--precision",
         "fp32",
     ]);
+    assert_exit(&o, 2, &["--precision do not apply with --resume"]);
+    // Flags that would start another run are refused too, all named at once: a resumed run
+    // continues in its own directory with its own settings.
+    let o = run(&[
+        "train",
+        "--resume",
+        tmp.path().to_str().unwrap(),
+        "--seed",
+        "7",
+        "--obs",
+        "state",
+        "--preset",
+        "paper",
+        "--out",
+        "/tmp/elsewhere",
+    ]);
     assert_exit(
         &o,
         2,
-        &["--set, --config and --precision do not apply with --resume"],
+        &["--obs, --preset, --seed, --out do not apply with --resume"],
     );
     let o = run(&["train", "cartpole_swingup", "--precision", "fp16"]);
     assert_exit(&o, 2, &["unknown precision 'fp16'", "auto, fp32 or bf16"]);
@@ -732,6 +807,147 @@ fn run_dirs_are_not_overwritten_and_bad_checkpoints_are_refused() {
         &["the replay buffer does not match the run's config"],
     );
     metrics_untouched();
+}
+
+/// `compare` refuses an `--anchor` that is the curves.csv it would write (which would lose
+/// that saved result), alone or inside an anchor folder, and `--at` steps that are 0 or
+/// repeated; the saved file is left as it was.
+#[test]
+fn compare_keeps_its_inputs() {
+    use ddpg_pixels::agent::Preset;
+    use ddpg_pixels::env::ObsMode;
+    use ddpg_pixels::train::TrainConfig;
+    let tmp = tempfile::tempdir().unwrap();
+    let run_dir = tmp.path().join("r");
+    std::fs::create_dir_all(&run_dir).unwrap();
+    let cfg = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::State);
+    std::fs::write(run_dir.join("config.toml"), toml::to_string(&cfg).unwrap()).unwrap();
+    std::fs::write(
+        run_dir.join("metrics.jsonl"),
+        r#"{"kind":"eval","step":1000,"mean":5.0,"std":0.0,"min":5.0,"max":5.0,"episodes":1,"wall":1.0}"#,
+    )
+    .unwrap();
+    let (r, out) = (run_dir.to_str().unwrap(), tmp.path().join("out"));
+    let o = run(&["compare", r, "--at", "1000", "--out", out.to_str().unwrap()]);
+    assert_exit(&o, 0, &["return @ 1k"]);
+    let saved = out.join("curves.csv");
+    let before = std::fs::read(&saved).unwrap();
+    for anchor in [&saved, &out] {
+        let o = run(&[
+            "compare",
+            r,
+            "--at",
+            "1000",
+            "--anchor",
+            anchor.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_exit(&o, 2, &["which this report would overwrite"]);
+    }
+    assert_eq!(std::fs::read(&saved).unwrap(), before);
+    for at in ["0,1000", "1000,1000"] {
+        let o = run(&["compare", r, "--at", at, "--out", out.to_str().unwrap()]);
+        assert_exit(&o, 2, &["must be distinct and above 0"]);
+    }
+}
+
+/// Every file under `dir` (relative path -> bytes), but the lock file, which holds the last
+/// process id that took the lock.
+fn tree(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    fn walk(root: &Path, d: &Path, out: &mut std::collections::BTreeMap<String, Vec<u8>>) {
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                let rel = p.strip_prefix(root).unwrap().display().to_string();
+                if rel != ddpg_pixels::train::rundir::LOCK_FILE {
+                    out.insert(rel, std::fs::read(&p).unwrap());
+                }
+            }
+        }
+    }
+    let mut out = std::collections::BTreeMap::new();
+    walk(dir, dir, &mut out);
+    out
+}
+
+/// Resumes that must not touch a run: one that is complete (nothing to do, exit 0), one that
+/// `--steps` would cut short, one whose checkpoint lost its replay buffer, and one another
+/// process holds (its lock taken here as a training process takes it); neither does `--force`
+/// overwrite a run in use. Each leaves every file as it was. A run extended by `--steps` then
+/// ends at its new end.
+#[test]
+fn resumes_that_cannot_go_on_leave_the_run_as_it_was() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--obs",
+        "state",
+        "--smoke",
+        "--out",
+        d,
+        "--quiet",
+        "--set",
+        "steps=1000",
+        "--set",
+        "eval_every=1000",
+    ]);
+    assert_exit(&o, 0, &["done: 1000 env steps"]);
+    let before = tree(&dir);
+    let o = run(&["train", "--resume", d]);
+    assert_exit(&o, 0, &["is complete at 1000 env steps; nothing to resume"]);
+    assert!(tree(&dir) == before, "a complete run's files changed");
+    let o = run(&["train", "--resume", d, "--steps", "500"]);
+    assert_exit(&o, 2, &["is at env step 1000; --steps 500 would end it"]);
+    assert!(tree(&dir) == before, "files changed");
+
+    // The replay buffer missing from a checkpoint that saves it: refused, not an empty replay.
+    let replay = dir.join("checkpoints/latest/replay.bin");
+    let saved = std::fs::read(&replay).unwrap();
+    std::fs::remove_file(&replay).unwrap();
+    let o = run(&["train", "--resume", d, "--steps", "1600"]);
+    assert_exit(&o, 2, &["replay.bin is missing"]);
+    std::fs::write(&replay, saved).unwrap();
+    assert!(tree(&dir) == before, "files changed");
+
+    // Another process's lock on the directory.
+    {
+        use std::os::fd::AsRawFd;
+        let lock = std::fs::OpenOptions::new()
+            .write(true)
+            .open(dir.join(ddpg_pixels::train::rundir::LOCK_FILE))
+            .unwrap();
+        // SAFETY: flock on a descriptor this test owns; released when it is closed.
+        assert_eq!(
+            unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) },
+            0
+        );
+        let o = run(&["train", "--resume", d, "--steps", "1600"]);
+        assert_exit(&o, 2, &["is in use by another ddpg-pixels process"]);
+        let o = run(&[
+            "train",
+            "cartpole_swingup",
+            "--obs",
+            "state",
+            "--smoke",
+            "--out",
+            d,
+            "--force",
+        ]);
+        assert_exit(&o, 2, &["is in use by another ddpg-pixels process"]);
+        assert!(tree(&dir) == before, "files changed under another's lock");
+    }
+
+    // Extended by --steps, the run ends there, and a plain --resume knows it.
+    let o = run(&["train", "--resume", d, "--steps", "1600", "--quiet"]);
+    assert_exit(&o, 0, &["done: 1600 env steps"]);
+    let o = run(&["train", "--resume", d]);
+    assert_exit(&o, 0, &["is complete at 1600 env steps"]);
 }
 
 /// A run saved without its replay (`save_replay = false`) resumes with an empty one, says so,
@@ -868,18 +1084,14 @@ fn divergence_stops_with_a_message_and_keeps_the_last_checkpoint() {
     assert_exit(&o, 0, &["return"]);
 }
 
-/// The loop with the actor thread learns, and the actor acts with the learner's fresh weights:
-/// cartpole balance from state (15k env steps, 7.5k updates, 1 libtorch thread; under a minute on a quiet core). The
-/// training episodes' returns come from the actor's policy, the evaluation from the
-/// learner's; both must be far above a random or initial policy's (150-350). How often the
-/// actor takes fresh weights depends on the two threads' timing, so the run is not
-/// reproducible and this test is left out of `make test`: `make test-timing` runs it.
-#[test]
-#[ignore = "depends on thread timing; run it with `make test-timing`"]
-fn actor_thread_learns_balance_from_state() {
+/// Trains cartpole balance from state for 15k env steps (7.5k updates of batch 256, one
+/// libtorch thread) with `extra` settings, and checks that it learned: the evaluation at 15k
+/// and the last three training episodes must be far above what a random or an initial policy
+/// earns on balance (150-350).
+fn learns_balance_from_state(extra: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
-    let o = run(&[
+    let mut args = vec![
         "train",
         "cartpole_balance",
         "--obs",
@@ -890,8 +1102,6 @@ fn actor_thread_learns_balance_from_state() {
         dir.to_str().unwrap(),
         "--quiet",
         "--set",
-        "actor_thread=true",
-        "--set",
         "threads=1",
         "--set",
         "eval_every=15000",
@@ -899,7 +1109,9 @@ fn actor_thread_learns_balance_from_state() {
         "eval_episodes=3",
         "--set",
         "video_every=0",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let o = run(&args);
     assert_exit(&o, 0, &["done: 15000 env steps"]);
     let csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     let col = |l: &str, i: usize| l.split(',').nth(i).unwrap().parse::<f64>().unwrap();
@@ -916,6 +1128,24 @@ fn actor_thread_learns_balance_from_state() {
     let last3 = train[train.len() - 3..].iter().sum::<f64>() / 3.0;
     assert!(eval > 700.0, "eval return {eval}\n{csv}");
     assert!(last3 > 500.0, "last training returns {last3}\n{csv}");
+}
+
+/// The training loop as a user runs it (env, replay, trainer, evaluation) learns: cartpole
+/// balance from state, the default sequential loop, which is bit-reproducible.
+#[test]
+fn the_training_loop_learns_balance_from_state() {
+    learns_balance_from_state(&[]);
+}
+
+/// The loop with the actor thread learns, and the actor acts with the learner's fresh weights
+/// (the training episodes' returns come from the actor's policy, the evaluation from the
+/// learner's). How often the actor takes fresh weights depends on the two threads' timing, so
+/// the run is not reproducible and this test is left out of `make test`: `make test-timing`
+/// runs it.
+#[test]
+#[ignore = "depends on thread timing; run it with `make test-timing`"]
+fn actor_thread_learns_balance_from_state() {
+    learns_balance_from_state(&["--set", "actor_thread=true"]);
 }
 
 /// metrics.csv without its wall-clock columns (fps, wall).
@@ -1033,7 +1263,8 @@ fn trace_writes_the_states_the_env_goes_through() {
     assert_eq!(actions.len(), 30);
     assert!(actions.iter().flatten().all(|a| (-1.0..=1.0).contains(a)));
     assert_eq!(tr["frame_steps"], serde_json::json!([0, 30]));
-    assert!(tr["model"]["geom_pos"].as_array().unwrap().len() % 3 == 0);
+    let ngeom = tr["model"]["geom_pos"].as_array().unwrap().len();
+    assert!(ngeom > 0 && ngeom % 3 == 0, "geom_pos has {ngeom} numbers");
 
     // The same env, stepped with the recorded actions, goes through the recorded states.
     let mut env = Env::new(EnvConfig {
@@ -1050,6 +1281,7 @@ fn trace_writes_the_states_the_env_goes_through() {
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
+    assert_eq!(start.len(), env.qpos().len(), "start qpos");
     assert!(
         env.qpos()
             .iter()
@@ -1057,11 +1289,13 @@ fn trace_writes_the_states_the_env_goes_through() {
             .all(|(a, b)| (a - b).abs() < 1e-12)
     );
     let (qpos, rewards) = (rows("qpos"), tr["reward"].as_array().unwrap().clone());
+    assert_eq!((qpos.len(), rewards.len()), (30, 30), "trace rows");
     for (t, a) in actions.iter().enumerate() {
         let a: Vec<f32> = a.iter().map(|&v| v as f32).collect();
         let ts = env.step(&a).unwrap();
         // JSON text keeps 17 digits; its parse may land one ulp away.
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs().max(1.0);
+        assert_eq!(qpos[t].len(), env.qpos().len(), "step {}: qpos row", t + 1);
         assert!(
             env.qpos().iter().zip(&qpos[t]).all(|(&a, &b)| close(a, b)),
             "step {}: {:?} vs {:?}",

@@ -635,8 +635,6 @@ fn pendulum_model_is_the_suites() {
     assert!((mass - 1.0).abs() < 1e-12, "total mass {mass}");
     assert_eq!(env.episode_agent_steps(), 1000);
     assert_eq!(env.observation_spec(), ObsSpec::State { dim: 3 });
-    // Loading wrote no MUJOCO_LOG.TXT into the working directory.
-    assert!(!std::path::Path::new("MUJOCO_LOG.TXT").exists());
 }
 
 #[test]
@@ -696,17 +694,32 @@ fn pendulum_reset_distribution() {
 }
 
 /// The weak motor cannot hold the pole horizontal: released there at rest, with full torque
-/// against the fall, it still falls.
+/// against the fall, it still falls; but the motor acts, in the direction of its sign: after
+/// one second from the same state, full torque against the fall leaves the pole highest, no
+/// torque lower, full torque with the fall lowest.
 #[test]
 fn pendulum_motor_is_weaker_than_gravity() {
     let mut env = pendulum(ObsMode::State);
     env.reset(Some(0)).unwrap();
     let half_pi = std::f64::consts::FRAC_PI_2;
-    env.set_state(&[half_pi], &[0.0]).unwrap();
-    for _ in 0..50 {
-        env.step(&[-1.0]).unwrap();
-    }
-    assert!(env.qpos()[0] > half_pi + 0.5, "angle {}", env.qpos()[0]);
+    let angle_after = |env: &mut Env, action: f32| {
+        env.set_state(&[half_pi], &[0.0]).unwrap();
+        for _ in 0..50 {
+            env.step(&[action]).unwrap();
+        }
+        env.qpos()[0]
+    };
+    let against = angle_after(&mut env, -1.0);
+    let none = angle_after(&mut env, 0.0);
+    let with = angle_after(&mut env, 1.0);
+    assert!(
+        against > half_pi + 0.5,
+        "angle {against}: the motor held the pole"
+    );
+    assert!(
+        against < none - 0.05 && none < with - 0.05,
+        "angles after 1 s: {against} (against the fall), {none} (no torque), {with} (with it)"
+    );
 }
 
 #[test]

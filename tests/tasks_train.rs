@@ -24,8 +24,9 @@ fn json(path: &Path) -> serde_json::Value {
 
 /// `train TASK --smoke --obs OBS` to its end, checked: exit 0, 2000 env steps at the task's
 /// action repeat (the smoke run warms up for 400 env steps, then updates once per agent
-/// step), an evaluation at 2000 with a return in [0, 1000], both checkpoints, and for pixels a
-/// video of the evaluation.
+/// step), finite critic losses and Q values logged for both training episodes, an
+/// evaluation at 2000 whose return is a number within the task's range [0, 1000], both
+/// checkpoints, and for pixels a video of the evaluation.
 fn smoke(task: &str, obs: &str, repeat: u64) {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
@@ -67,10 +68,22 @@ fn smoke(task: &str, obs: &str, repeat: u64) {
         Some(1600 / repeat),
         "{task} {obs}: one update per agent step after the warm-up: {summary}"
     );
-    let eval = std::fs::read_to_string(dir.join("metrics.jsonl"))
+    let records: Vec<serde_json::Value> = std::fs::read_to_string(dir.join("metrics.jsonl"))
         .unwrap()
         .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // Two episodes (1000 env steps each), both with updates after the 400-step warm-up; a
+    // loss that is missing or not finite is written as null.
+    let train: Vec<&serde_json::Value> = records.iter().filter(|v| v["kind"] == "train").collect();
+    assert_eq!(train.len(), 2, "{task} {obs}: {train:?}");
+    for v in &train {
+        for key in ["critic_loss", "q_mean"] {
+            assert!(v[key].is_number(), "{task} {obs}: {key} in {v}");
+        }
+    }
+    let eval = records
+        .iter()
         .find(|v| v["kind"] == "eval" && v["step"] == 2000)
         .unwrap_or_else(|| panic!("{task} {obs}: no evaluation at 2000"));
     let ret = eval["mean"].as_f64().unwrap();

@@ -426,6 +426,61 @@ impl AgentConfig {
     /// Checks value ranges; called by `Agent::new`.
     pub fn validate(&self) -> Result<(), AgentError> {
         let bad = |m: String| Err(AgentError::Config(m));
+        let reals = [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("adam_beta1", self.adam_beta1),
+            ("adam_beta2", self.adam_beta2),
+            ("adam_eps", self.adam_eps),
+            ("critic_weight_decay", self.critic_weight_decay),
+            ("tau", self.tau),
+            ("encoder_tau", self.encoder_tau),
+            ("actor_pre_tanh_l2", self.actor_pre_tanh_l2),
+            ("reward_scale", self.reward_scale),
+            ("gamma", self.gamma),
+            ("final_layer_init", self.final_layer_init),
+            ("ou_theta", self.ou_theta),
+            ("ou_sigma", self.ou_sigma),
+            ("ou_dt", self.ou_dt),
+            ("std_start", self.std_start),
+            ("std_end", self.std_end),
+            ("target_noise", self.target_noise),
+            ("target_noise_clip", self.target_noise_clip),
+        ];
+        if let Some((name, v)) = reals.iter().find(|(_, v)| !v.is_finite()) {
+            return bad(format!("agent.{name} must be a finite number, got {v}"));
+        }
+        let positive = [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("adam_eps", self.adam_eps),
+            ("reward_scale", self.reward_scale),
+            ("ou_dt", self.ou_dt),
+        ];
+        if let Some((name, v)) = positive.iter().find(|(_, v)| *v <= 0.0) {
+            return bad(format!("agent.{name} must be > 0, got {v}"));
+        }
+        let non_negative = [
+            ("critic_weight_decay", self.critic_weight_decay),
+            ("actor_pre_tanh_l2", self.actor_pre_tanh_l2),
+            ("final_layer_init", self.final_layer_init),
+            ("ou_theta", self.ou_theta),
+            ("ou_sigma", self.ou_sigma),
+            ("std_start", self.std_start),
+            ("std_end", self.std_end),
+            ("target_noise", self.target_noise),
+            ("target_noise_clip", self.target_noise_clip),
+        ];
+        if let Some((name, v)) = non_negative.iter().find(|(_, v)| *v < 0.0) {
+            return bad(format!("agent.{name} must be >= 0, got {v}"));
+        }
+        if self.batch_size > self.replay_capacity {
+            return bad(format!(
+                "agent.batch_size {} is larger than agent.replay_capacity {}: no batch could \
+                 ever be sampled",
+                self.batch_size, self.replay_capacity
+            ));
+        }
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return bad(format!("tau must be in (0, 1], got {}", self.tau));
         }
@@ -434,9 +489,6 @@ impl AgentConfig {
                 "encoder_tau must be in [0, 1] (0 = tau), got {}",
                 self.encoder_tau
             ));
-        }
-        if !(self.actor_lr > 0.0 && self.critic_lr > 0.0) {
-            return bad("learning rates must be > 0".into());
         }
         if !(0.0..1.0).contains(&self.adam_beta1) || !(0.0..1.0).contains(&self.adam_beta2) {
             return bad("adam betas must be in [0, 1)".into());
@@ -477,15 +529,6 @@ impl AgentConfig {
         }
         if self.n_step == 0 || self.batch_size == 0 {
             return bad("n_step and batch_size must be >= 1".into());
-        }
-        if !(self.actor_pre_tanh_l2 >= 0.0 && self.actor_pre_tanh_l2.is_finite()) {
-            return bad(format!(
-                "actor_pre_tanh_l2 must be a finite number >= 0, got {}",
-                self.actor_pre_tanh_l2
-            ));
-        }
-        if self.final_layer_init < 0.0 || self.target_noise < 0.0 || self.target_noise_clip < 0.0 {
-            return bad("final_layer_init, target_noise and target_noise_clip must be >= 0".into());
         }
         Ok(())
     }

@@ -266,10 +266,21 @@ impl Agent {
             ));
         }
         if let ObsSpec::Pixels { height, width, .. } = obs {
-            let k = cfg.conv_kernel;
-            if height < k || width < k {
+            // Every conv layer's input must hold the kernel (libtorch refuses otherwise).
+            let k = cfg.conv_kernel as i64;
+            let mut inputs = vec![(height as i64, width as i64)];
+            inputs.extend(networks::conv_sizes(cfg, height, width));
+            inputs.pop();
+            if let Some((i, (h, w))) = inputs
+                .iter()
+                .enumerate()
+                .find(|(_, (h, w))| *h < k || *w < k)
+            {
                 return Err(AgentError::Config(format!(
-                    "image {height}x{width} smaller than the kernel {k}"
+                    "image {height}x{width} is too small for the conv stack (kernel {k}, strides \
+                     {:?}): conv layer {} would get a {h}x{w} input",
+                    cfg.conv_strides,
+                    i + 1
                 )));
             }
         }

@@ -159,8 +159,8 @@ impl Comparison {
             .map(Anchor::name)
             .collect();
         let mut md = format!(
-            "### Return at {}k env steps: mean ± std (seeds)\n\n| task |",
-            step / 1000
+            "### Return at {} env steps: mean ± std (seeds)\n\n| task |",
+            step_label(step)
         );
         for s in &settings {
             md.push_str(&format!(" ours: {s} |"));
@@ -241,8 +241,8 @@ impl Comparison {
         md.push_str("| runs | seeds |");
         for s in at {
             md.push_str(&format!(
-                " return @ {k}k: mean ± std (per seed) | IQM [95% CI] @ {k}k |",
-                k = s / 1000
+                " return @ {k}: mean ± std (per seed) | IQM [95% CI] @ {k} |",
+                k = step_label(*s)
             ));
         }
         md.push_str(" wall-clock (s) | env steps/s | updates/s | peak memory (GB) |\n|---|---|");
@@ -368,6 +368,15 @@ pub struct Report {
     pub pngs: Vec<PathBuf>,
 }
 
+/// A step count as the tables write it: `100k` for whole thousands, else the number.
+pub fn step_label(step: u64) -> String {
+    if step >= 1000 && step % 1000 == 0 {
+        format!("{}k", step / 1000)
+    } else {
+        step.to_string()
+    }
+}
+
 /// Writes the plots (each task's curves beside the published ones of `anchors`),
 /// `compare.md` (scores at the steps of `at`) and `curves.csv` into `out`, creating it.
 pub fn write_report(
@@ -377,7 +386,12 @@ pub fn write_report(
     out: &Path,
 ) -> Result<Report, CompareError> {
     let md = cmp.markdown(at, anchors);
-    std::fs::create_dir_all(out)?;
+    std::fs::create_dir_all(out).map_err(|e| {
+        CompareError::Output(format!(
+            "cannot create the --out folder {}: {e}",
+            out.display()
+        ))
+    })?;
     let mut pngs = Vec::new();
     for task in &cmp.tasks {
         let png = if cmp.tasks.len() == 1 {
@@ -398,8 +412,14 @@ pub fn write_report(
 /// any other directory, such as a sweep's output root, stands for the run directories right
 /// under it, in name order.
 pub fn expand_run_dirs(args: &[PathBuf]) -> Result<Vec<PathBuf>, CompareError> {
-    let mut out = Vec::new();
+    let mut out: Vec<PathBuf> = Vec::new();
     for a in args {
+        if !a.exists() {
+            return Err(CompareError::Input(format!(
+                "{} does not exist (compare takes run directories, or folders of them)",
+                a.display()
+            )));
+        }
         if a.join("config.toml").is_file() || !a.is_dir() {
             out.push(a.clone());
             continue;
@@ -412,6 +432,18 @@ pub fn expand_run_dirs(args: &[PathBuf]) -> Result<Vec<PathBuf>, CompareError> {
             )));
         }
         out.append(&mut found);
+    }
+    // One run given twice (or by two paths) would count as two seeds.
+    let mut seen: BTreeMap<PathBuf, &PathBuf> = BTreeMap::new();
+    for p in &out {
+        let key = std::fs::canonicalize(p).unwrap_or_else(|_| p.clone());
+        if let Some(first) = seen.insert(key, p) {
+            return Err(CompareError::Input(format!(
+                "run directory {} is given twice (also as {}): each run counts once",
+                p.display(),
+                first.display()
+            )));
+        }
     }
     Ok(out)
 }
@@ -667,13 +699,33 @@ fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
     // (name, task) -> seed -> step -> score, seeds in order of first appearance.
     type Seeds = Vec<(String, BTreeMap<u64, f64>)>;
     let mut by: BTreeMap<(String, Option<String>), Seeds> = BTreeMap::new();
-    for l in lines {
+    for (i, l) in lines.enumerate() {
+        if l.trim().is_empty() {
+            continue;
+        }
         let f: Vec<&str> = l.split(',').collect();
-        if let (Some(a), Some(fr), Some(r)) = (
-            f.get(ca),
-            f.get(cf).and_then(|v| v.parse::<f64>().ok()),
-            f.get(cr).and_then(|v| v.parse::<f64>().ok()),
-        ) {
+        // A row that does not read is an error, not a row left out: a result is never shown
+        // from part of a file without saying so.
+        let bad = |what: &str| {
+            CompareError::Input(format!(
+                "--anchor {} line {}: {what} in '{l}'",
+                path.display(),
+                i + 2
+            ))
+        };
+        let number = |c: usize, name: &str| {
+            let v = f.get(c).ok_or_else(|| bad(&format!("no {name}")))?.trim();
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| bad(&format!("{name} '{v}' is not a finite number")))
+        };
+        let fr = number(cf, header[cf].trim())?;
+        if fr < 0.0 {
+            return Err(bad(&format!("negative {}", header[cf].trim())));
+        }
+        let r = number(cr, header[cr].trim())?;
+        if let Some(a) = f.get(ca) {
             let task = ct
                 .and_then(|c| f.get(c))
                 .map(|t| registry_name(t.trim()).to_string());
@@ -788,6 +840,52 @@ mod tests {
             .collect();
         std::fs::write(d.join("metrics.jsonl"), lines.join("\n") + "\n").unwrap();
         d
+    }
+
+    /// A run listed twice, by the same or another path, or a path that does not exist, is an
+    /// input error; so is an anchor row that does not read (it is never dropped quietly).
+    #[test]
+    fn runs_count_once_and_anchor_rows_must_read() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path();
+        let a = fake_run(root, "a", ObsMode::Pixels, 1, &[(1000, 5.0)]);
+        let b = fake_run(root, "b", ObsMode::Pixels, 2, &[(1000, 7.0)]);
+        assert_eq!(
+            expand_run_dirs(&[a.clone(), b.clone()]).unwrap(),
+            [a.clone(), b.clone()]
+        );
+        for twice in [
+            vec![a.clone(), a.clone()],
+            vec![a.clone(), root.join("./a")],
+            vec![root.to_path_buf(), b.clone()],
+        ] {
+            let e = expand_run_dirs(&twice).unwrap_err().to_string();
+            assert!(e.contains("is given twice"), "{twice:?}: {e}");
+        }
+        let e = expand_run_dirs(&[root.join("nope")])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("does not exist"), "{e}");
+
+        let csv = root.join("anchor.csv");
+        let head = "agent,frame,episode_reward\n";
+        std::fs::write(&csv, format!("{head}x,1000,5\n\nx,2000,6\n")).unwrap();
+        assert_eq!(read_anchors(&csv).unwrap()[0].seeds[0].len(), 2);
+        for (row, what) in [
+            ("x,30O,5", "frame '30O' is not a finite number"),
+            ("x,1000,x", "episode_reward 'x' is not a finite number"),
+            ("x,1000,NaN", "episode_reward 'NaN' is not a finite number"),
+            ("x,-5,1", "negative frame"),
+            ("x,1000", "no episode_reward"),
+        ] {
+            std::fs::write(&csv, format!("{head}x,500,1\n{row}\n")).unwrap();
+            let e = read_anchors(&csv).unwrap_err().to_string();
+            assert!(e.contains("line 3") && e.contains(what), "{row}: {e}");
+        }
+        assert_eq!(
+            [step_label(100_000), step_label(1500), step_label(300)],
+            ["100k", "1500", "300"]
+        );
     }
 
     #[test]

@@ -261,4 +261,39 @@ mod tests {
         assert_eq!(n, 2);
         assert!(bytes.windows(11).any(|w| w == b"eval/return"));
     }
+
+    /// The records' bytes, past each event's wall time (field 1, a tag byte 0x09 and 8 bytes),
+    /// are TensorBoard's `Event` messages encoded by hand from event.proto and summary.proto:
+    /// `file_version` (field 3, "brain.Event:2"), then `step` (field 2, varint) and `summary`
+    /// (field 5) holding one `Summary.Value` (field 1) with `tag` (field 1) and `simple_value`
+    /// (field 2, a little-endian f32).
+    #[test]
+    fn events_are_tensorboards_protobuf_messages() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = EventWriter::create(dir.path()).unwrap();
+        w.scalar("eval/return", 300, 1.5).unwrap();
+        w.flush().unwrap();
+        let bytes = std::fs::read(w.path()).unwrap();
+        let mut records = Vec::new();
+        let mut i = 0;
+        while i < bytes.len() {
+            let len = u64::from_le_bytes(bytes[i..i + 8].try_into().unwrap()) as usize;
+            records.push(&bytes[i + 12..i + 12 + len]);
+            i += 16 + len;
+        }
+        assert_eq!(records.len(), 2);
+        for r in &records {
+            assert_eq!(r[0], 0x09, "wall_time: field 1, 64-bit");
+            let t = f64::from_le_bytes(r[1..9].try_into().unwrap());
+            assert!(t > 1.6e9, "wall time {t}");
+        }
+        let mut version = vec![0x1a, 13];
+        version.extend_from_slice(b"brain.Event:2");
+        assert_eq!(&records[0][9..], &version[..]);
+        // step 300 = varint ac 02; the value message is 2 + 11 + 5 = 18 bytes, the summary 20.
+        let mut scalar = vec![0x10, 0xac, 0x02, 0x2a, 20, 0x0a, 18, 0x0a, 11];
+        scalar.extend_from_slice(b"eval/return");
+        scalar.extend_from_slice(&[0x15, 0x00, 0x00, 0xc0, 0x3f]);
+        assert_eq!(&records[1][9..], &scalar[..]);
+    }
 }

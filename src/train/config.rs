@@ -155,6 +155,9 @@ impl TrainConfig {
         if self.actor_sync_every == 0 {
             return Err("actor_sync_every must be at least 1".into());
         }
+        if self.updates_per_step == 0 {
+            return Err("updates_per_step must be at least 1 (0 would never train)".into());
+        }
         self.env.validate().map_err(|e| e.to_string())?;
         self.agent.validate().map_err(|e| e.to_string())
     }
@@ -173,9 +176,19 @@ impl TrainConfig {
 
     /// Deep-merge a config file's table onto this config.
     pub fn merge_file(&self, text: &str) -> Result<TrainConfig, String> {
-        let over: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| format!("not valid TOML: {}", e.message()))?;
+        let mut over: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            let at = e
+                .span()
+                .map(|sp| {
+                    let line = text[..sp.start.min(text.len())].matches('\n').count() + 1;
+                    format!(" (line {line})")
+                })
+                .unwrap_or_default();
+            format!("not valid TOML{at}: {}", e.message())
+        })?;
+        // A run's config.toml can be handed back: its [meta] table (command, commit, date) is
+        // a record of that run, not a setting.
+        over.remove("meta");
         let mut base = self.to_toml();
         merge(&mut base, over, "")?;
         Self::from_toml(base)
@@ -340,5 +353,18 @@ mod tests {
                 .unwrap_err()
                 .contains("agent.taux")
         );
+        // A run's own config.toml, [meta] table and all, reads back as its settings.
+        let dir = tempfile::tempdir().unwrap();
+        let run = super::super::RunDir::create(&dir.path().join("r"), false).unwrap();
+        run.write_config(&m, &super::super::Meta::now("train test"))
+            .unwrap();
+        let saved = std::fs::read_to_string(run.path.join("config.toml")).unwrap();
+        assert!(saved.contains("[meta]"), "{saved}");
+        assert_eq!(c.merge_file(&saved).unwrap(), m);
+        // A TOML error names its line.
+        let e = c
+            .merge_file("steps = 7\n[agent]\ntau = = 0.5\n")
+            .unwrap_err();
+        assert!(e.contains("line 3"), "{e}");
     }
 }

@@ -34,6 +34,9 @@ pub enum TrainError {
     /// Bad input: flags, config, run directory, checkpoint.
     #[error("{0}")]
     Input(String),
+    /// `--resume` of a run that has done all its steps: nothing to do, nothing written.
+    #[error("{0}")]
+    Complete(String),
     /// A file could not be written or read.
     #[error("{path}: {source} (files written before this are intact)")]
     Io {
@@ -287,8 +290,13 @@ impl Trainer {
         quiet: bool,
     ) -> Result<Trainer, TrainError> {
         if !path.is_dir() {
+            let what = if path.exists() {
+                "is not a directory"
+            } else {
+                "does not exist"
+            };
             return Err(TrainError::Input(format!(
-                "resume directory {} does not exist",
+                "resume directory {} {what}",
                 path.display()
             )));
         }
@@ -303,9 +311,7 @@ impl Trainer {
                 cfg.env.task
             )));
         }
-        if let Some(s) = steps {
-            cfg.steps = s;
-        }
+        let configured = cfg.steps;
         let ck = dir.latest().ok_or_else(|| {
             TrainError::Input(format!(
                 "{} has no checkpoint to resume from (checkpoints/latest is missing)",
@@ -322,11 +328,41 @@ impl Trainer {
                 ck.display()
             ))
         })?;
+        // The total the run was going to (a resume's --steps may have extended config.toml's),
+        // unless this resume's --steps sets a new one.
+        cfg.steps = match steps {
+            Some(s) if s < st.step => {
+                return Err(TrainError::Input(format!(
+                    "{} is at env step {}; --steps {s} would end it before that (pass a larger \
+                     --steps to extend it)",
+                    path.display(),
+                    st.step
+                )));
+            }
+            Some(s) => s,
+            None => st.steps.unwrap_or(configured),
+        };
+        if st.step >= cfg.steps {
+            return Err(TrainError::Complete(format!(
+                "{} is complete at {} env steps; nothing to resume (pass --steps N with N above {} \
+                 to extend it)",
+                path.display(),
+                st.step,
+                st.step
+            )));
+        }
+        let replay_file = ck.join("replay.bin");
+        if cfg.save_replay && !replay_file.is_file() {
+            return Err(TrainError::Input(format!(
+                "corrupt checkpoint {}: replay.bin is missing (the run saves its replay buffer \
+                 with each checkpoint)",
+                ck.display()
+            )));
+        }
         let mut t = Self::build(cfg, dir, quiet, st)?;
         t.agent
             .load(&ck.join("agent.ckpt"))
             .map_err(|e| TrainError::Input(format!("corrupt checkpoint {}: {e}", ck.display())))?;
-        let replay_file = ck.join("replay.bin");
         if replay_file.is_file() {
             let (replay, rng) = ReplayBuffer::load_with_rng(&replay_file).map_err(|e| {
                 TrainError::Input(format!("corrupt checkpoint {}: {e}", ck.display()))
@@ -364,13 +400,22 @@ impl Trainer {
         cfg: TrainConfig,
         dir: RunDir,
         quiet: bool,
-        st: LoopState,
+        mut st: LoopState,
     ) -> Result<Trainer, TrainError> {
+        st.steps = Some(cfg.steps);
         if cfg.threads > 0 {
             tch::set_num_threads(cfg.threads as i32);
         }
         let device = parse_device(&cfg.device).map_err(|e| TrainError::Input(e.to_string()))?;
         let env = Env::new(cfg.env.clone())?;
+        if cfg.agent.n_step > env.episode_agent_steps() {
+            return Err(TrainError::Input(format!(
+                "agent.n_step {} is longer than an episode ({} agent steps at action repeat {})",
+                cfg.agent.n_step,
+                env.episode_agent_steps(),
+                cfg.env.action_repeat
+            )));
+        }
         let spec = env.observation_spec();
         let action_dim = env.action_spec().dim;
         let agent = Agent::new(&cfg.agent, spec, action_dim, device, cfg.seed)?;

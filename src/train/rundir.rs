@@ -68,6 +68,11 @@ pub struct LoopState {
     /// The current episode's update losses so far (absent in older checkpoints: zero).
     #[serde(default)]
     pub episode_losses: EpisodeLosses,
+    /// The env steps the run was going to when the checkpoint was saved: config.toml's, or
+    /// the `--steps` of the resume that extended it (absent in older checkpoints:
+    /// config.toml's).
+    #[serde(default)]
+    pub steps: Option<u64>,
 }
 
 /// The sums of one episode's update losses, each over the updates that computed it (a
@@ -122,16 +127,68 @@ pub struct Timers {
     pub wait: f64,
 }
 
-/// A run directory.
+/// A run directory. One made by [`RunDir::create`] or [`RunDir::open`] holds the directory's
+/// lock (an exclusive `flock` on its `.lock` file) until it is dropped, so that no second
+/// process trains into, resumes or overwrites a run that one is training.
 pub struct RunDir {
     /// Its path.
     pub path: PathBuf,
+    _lock: Option<std::fs::File>,
+}
+
+/// The file whose `flock` marks a run directory in use; it holds the owner's process id.
+pub const LOCK_FILE: &str = ".lock";
+
+/// Takes the lock of the run directory `path` (which exists), or says which process holds it.
+fn lock(path: &Path) -> Result<std::fs::File, TrainError> {
+    use std::io::{Read, Seek, Write};
+    use std::os::fd::AsRawFd;
+    let lp = path.join(LOCK_FILE);
+    let mut f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&lp)
+        .map_err(|e| TrainError::io(&lp, e))?;
+    // SAFETY: flock on a file descriptor this function owns.
+    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let err = std::io::Error::last_os_error();
+        if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
+            let mut pid = String::new();
+            let _ = f.read_to_string(&mut pid);
+            return Err(TrainError::Input(format!(
+                "run directory {} is in use by another ddpg-pixels process (pid {}); wait for it \
+                 to finish or stop it (Ctrl-C saves a checkpoint) first",
+                path.display(),
+                pid.trim()
+            )));
+        }
+        return Err(TrainError::io(&lp, err));
+    }
+    let written = f
+        .set_len(0)
+        .and_then(|()| f.rewind())
+        .and_then(|()| write!(f, "{}", std::process::id()))
+        .and_then(|()| f.flush());
+    written.map_err(|e| TrainError::io(&lp, e))?;
+    Ok(f)
 }
 
 impl RunDir {
-    /// Create a new run directory. An existing non-empty directory is an error unless `force`
-    /// (then only the files this program writes are replaced).
+    /// A handle on the run directory `path` for reading (its checkpoints, say), without its
+    /// lock.
+    pub fn unlocked(path: &Path) -> RunDir {
+        RunDir {
+            path: path.to_path_buf(),
+            _lock: None,
+        }
+    }
+
+    /// Create a new run directory, locked. An existing non-empty directory is an error unless
+    /// `force` (then only the files this program writes are replaced, once its lock is taken).
     pub fn create(path: &Path, force: bool) -> Result<RunDir, TrainError> {
+        let mut held = None;
         if path.exists() {
             let empty = std::fs::read_dir(path)
                 .map(|mut d| d.next().is_none())
@@ -144,6 +201,7 @@ impl RunDir {
                 )));
             }
             if !empty {
+                held = Some(lock(path)?);
                 for sub in ["checkpoints", "videos", "plots", "tb"] {
                     let _ = std::fs::remove_dir_all(path.join(sub));
                 }
@@ -157,17 +215,21 @@ impl RunDir {
                 }
             }
         }
-        let dir = RunDir {
-            path: path.to_path_buf(),
-        };
         for sub in ["checkpoints", "videos", "plots"] {
             std::fs::create_dir_all(path.join(sub))
                 .map_err(|e| TrainError::io(&path.join(sub), e))?;
         }
-        Ok(dir)
+        let held = match held {
+            Some(f) => f,
+            None => lock(path)?,
+        };
+        Ok(RunDir {
+            path: path.to_path_buf(),
+            _lock: Some(held),
+        })
     }
 
-    /// Open an existing run directory for resume.
+    /// Open an existing run directory for resume, locked.
     pub fn open(path: &Path) -> Result<RunDir, TrainError> {
         if !path.join("config.toml").is_file() {
             return Err(TrainError::Input(format!(
@@ -177,6 +239,7 @@ impl RunDir {
         }
         Ok(RunDir {
             path: path.to_path_buf(),
+            _lock: Some(lock(path)?),
         })
     }
 
