@@ -17,6 +17,7 @@ VENV: a venv with `mujoco` at the version this project links (scripts/dmc-check.
 
 import argparse
 import os
+import tempfile
 import time
 
 import mujoco
@@ -41,10 +42,14 @@ def main():
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--size", type=int, default=64)
     a = p.parse_args()
+    suite = os.path.abspath(a.suite)
+    # MuJoCo appends its warnings (cheetah's settotalmass) to MUJOCO_LOG.TXT in the working
+    # directory: keep that file out of the checkout.
+    os.chdir(tempfile.mkdtemp(prefix="render-passes-"))
     print("| model | " + " | ".join(f"{v}, ms (pixels changed)" for v in VARIANTS) + " |")
     print("|---" * (len(VARIANTS) + 1) + "|")
     for name in a.models:
-        m = mujoco.MjModel.from_xml_path(os.path.join(a.suite, name + ".xml"))
+        m = mujoco.MjModel.from_xml_path(os.path.join(suite, name + ".xml"))
         m.vis.quality.shadowsize = 0
         m.vis.quality.offsamples = 0
         m.vis.global_.offwidth = a.size
