@@ -66,6 +66,7 @@ use toml::Value;
 use crate::cli::CliError;
 use crate::env::{ObsMode, make_task, task_names};
 use crate::train::config::Preset;
+use crate::train::rundir::read_config_file;
 use crate::train::{RunDir, TrainConfig};
 
 /// The top-level keys of a spec file.
@@ -298,9 +299,20 @@ pub fn run(args: &SweepArgs) -> Result<(), SweepError> {
         return Err(input("--jobs must be at least 1"));
     }
     let runs = expand(&spec).map_err(|e| e.context(&label))?;
+    // One array task checks its own run only: the others may be training.
+    let checked: Vec<RunSpec> = match args.index {
+        Some(i) => runs.iter().filter(|r| r.index == i).cloned().collect(),
+        None => runs.clone(),
+    };
+    check_existing(&spec, &checked).map_err(|e| e.context(&label))?;
     if args.list {
         for r in &runs {
-            println!("{:>4}  {:<9}  {}", r.index, status(r).as_str(), r.name);
+            println!(
+                "{:>4}  {:<9}  {}",
+                r.index,
+                status(r, spec.steps).as_str(),
+                r.name
+            );
         }
         return Ok(());
     }
@@ -310,7 +322,7 @@ pub fn run(args: &SweepArgs) -> Result<(), SweepError> {
         let threads = spec.threads.unwrap_or_else(|| default_threads(args.jobs));
         let exe_word = sh_quote(&exe.display().to_string());
         for r in &runs {
-            let words = match status(r) {
+            let words = match status(r, spec.steps) {
                 RunStatus::Complete => {
                     println!("# {} {}: complete, skipped", r.index, r.name);
                     continue;
@@ -332,6 +344,26 @@ pub fn run(args: &SweepArgs) -> Result<(), SweepError> {
         fs::create_dir_all(&spec.out).map_err(|e| {
             SweepError::Runtime(format!("cannot create {}: {e}", spec.out.display()))
         })?;
+        if let Some(t) = &args.time
+            && !slurm_time_ok(t)
+        {
+            return Err(input(format!(
+                "--time '{t}' is not a Slurm time limit (minutes, MM:SS, HH:MM:SS, D-HH, \
+                 D-HH:MM or D-HH:MM:SS)"
+            )));
+        }
+        for (flag, v) in [("--partition", &args.partition), ("--gres", &args.gres)] {
+            if let Some(v) = v
+                && (v.is_empty()
+                    || !v
+                        .chars()
+                        .all(|c| c.is_ascii_alphanumeric() || "_.,:=+-".contains(c)))
+            {
+                return Err(input(format!(
+                    "{flag} '{v}': only letters, digits and _ . , : = + - belong in a Slurm name"
+                )));
+            }
+        }
         let opts = SlurmOptions {
             partition: args.partition.clone(),
             time: args.time.clone(),
@@ -858,16 +890,121 @@ fn resume_args(run: &RunSpec, spec: &SweepSpec) -> Vec<String> {
     a
 }
 
-/// Where a run stands: complete, resumable or new (see [`RunStatus`]).
-pub fn status(run: &RunSpec) -> RunStatus {
+/// Where a run stands: complete, resumable or new (see [`RunStatus`]). With `steps` (the
+/// spec's), a finished run that stopped short of them is resumable: the sweep extends it.
+pub fn status(run: &RunSpec, steps: Option<u64>) -> RunStatus {
     let dir = RunDir::unlocked(&run.dir);
-    if run.dir.join("summary.json").is_file() {
+    let summary = run.dir.join("summary.json");
+    let done = || {
+        fs::read(&summary)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .and_then(|v| v["steps"].as_u64())
+    };
+    let resumable = dir.latest().is_some();
+    if summary.is_file() && (steps.is_none() || !resumable || done() >= steps) {
         RunStatus::Complete
-    } else if dir.latest().is_some() {
+    } else if resumable {
         RunStatus::Resumable
     } else {
         RunStatus::New
     }
+}
+
+/// Whether `t` is a time limit in one of the forms `sbatch --time` takes.
+fn slurm_time_ok(t: &str) -> bool {
+    let nums = |s: &str, most: usize| {
+        let parts: Vec<&str> = s.split(':').collect();
+        parts.len() <= most
+            && parts
+                .iter()
+                .all(|p| !p.is_empty() && p.bytes().all(|b| b.is_ascii_digit()))
+    };
+    match t.split_once('-') {
+        Some((days, rest)) => nums(days, 1) && nums(rest, 3),
+        None => nums(t, 3),
+    }
+}
+
+/// The settings a run of the sweep trains with, as `train_args` starts it (threads and steps
+/// aside).
+fn planned_config(run: &RunSpec, spec: &SweepSpec) -> Result<TrainConfig, String> {
+    let mut cfg = TrainConfig::preset(spec.preset, &run.task, run.obs).with_sets(&run.sets)?;
+    cfg.seed = run.seed;
+    Ok(cfg)
+}
+
+/// The dotted keys whose values differ between two config tables.
+fn differing_keys(a: &toml::Table, b: &toml::Table, prefix: &str, out: &mut Vec<String>) {
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    for k in keys {
+        let path = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match (a.get(k), b.get(k)) {
+            (Some(Value::Table(x)), Some(Value::Table(y))) => differing_keys(x, y, &path, out),
+            (x, y) if x != y => {
+                let show = |v: Option<&Value>| v.map_or("missing".to_string(), |v| v.to_string());
+                out.push(format!(
+                    "{path} = {} there, {} in the spec",
+                    show(x),
+                    show(y)
+                ));
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Refuses a sweep whose existing run directories it would misreport or lose: a run made
+/// with other settings than the spec gives it now (it would be skipped or resumed as if it
+/// were the spec's), and a run with training progress but no checkpoint to resume from (it
+/// would be started again, its files replaced). Threads and steps may differ: the sweep sets
+/// its own threads, and extends runs to its steps.
+pub fn check_existing(spec: &SweepSpec, runs: &[RunSpec]) -> Result<(), SweepError> {
+    let mut problems = Vec::new();
+    for run in runs {
+        let config = run.dir.join("config.toml");
+        if !config.is_file() {
+            continue;
+        }
+        let theirs = read_config_file(&config).map_err(|e| input(e.to_string()))?;
+        let ours = planned_config(run, spec).map_err(input)?;
+        let norm = |mut c: TrainConfig| {
+            c.threads = 0;
+            c.steps = 0;
+            c.env.gl = crate::render::GlChoice::Auto;
+            c.to_toml()
+        };
+        let mut diff = Vec::new();
+        differing_keys(&norm(theirs), &norm(ours), "", &mut diff);
+        if !diff.is_empty() {
+            problems.push(format!(
+                "{} was made with other settings: {}",
+                run.dir.display(),
+                diff.join("; ")
+            ));
+        } else if status(run, spec.steps) == RunStatus::New
+            && (run.dir.join("metrics.jsonl").is_file()
+                || run.dir.join("checkpoints/best").is_dir())
+        {
+            problems.push(format!(
+                "{} has trained but has no checkpoint to resume from (it stopped before its \
+                 first checkpoint)",
+                run.dir.display()
+            ));
+        }
+    }
+    if problems.is_empty() {
+        return Ok(());
+    }
+    Err(input(format!(
+        "the sweep would misreport or overwrite existing runs:\n  {}\nremove those run \
+         directories to run them again with the spec's settings, or give the sweep another out",
+        problems.join("\n  ")
+    )))
 }
 
 /// Interrupts (SIGINT, SIGTERM, SIGHUP) seen by this process since the handler was installed.
@@ -1053,7 +1190,7 @@ fn run_pool(
                 break;
             };
             let run = &runs[pos];
-            let st = status(run);
+            let st = status(run, spec.steps);
             if st == RunStatus::Complete {
                 eprintln!("{} {}: complete", tag(pos, n, "skip"), run.name);
                 let (eval, wall) = read_summary(&run.dir);
@@ -1273,7 +1410,7 @@ pub fn run_index(
         ))
     })?;
     let threads = spec.threads.unwrap_or_else(|| default_threads(1));
-    let (args, what) = match status(run) {
+    let (args, what) = match status(run, spec.steps) {
         RunStatus::Complete => {
             eprintln!("skip {}: complete", run.name);
             return Ok(());
@@ -1600,23 +1737,80 @@ set = { "agent.n_step" = 3 }
             seed: 1,
             sets: Vec::new(),
         };
-        assert_eq!(status(&run), RunStatus::New);
+        assert_eq!(status(&run, None), RunStatus::New);
         fs::create_dir_all(&run.dir).unwrap();
         fs::write(run.dir.join(LOG_FILE), "log").unwrap();
-        assert_eq!(status(&run), RunStatus::New);
+        assert_eq!(status(&run, None), RunStatus::New);
         let old = run.dir.join("checkpoints").join(".latest.old");
         fs::create_dir_all(&old).unwrap();
         fs::write(old.join("trainer.json"), "{}").unwrap();
-        assert_eq!(status(&run), RunStatus::Resumable);
+        assert_eq!(status(&run, None), RunStatus::Resumable);
         fs::remove_dir_all(old).unwrap();
         let latest = run.dir.join("checkpoints").join("latest");
         fs::create_dir_all(&latest).unwrap();
         fs::write(latest.join("agent.ckpt"), "").unwrap();
-        assert_eq!(status(&run), RunStatus::New);
+        assert_eq!(status(&run, None), RunStatus::New);
         fs::write(latest.join("trainer.json"), "{}").unwrap();
-        assert_eq!(status(&run), RunStatus::Resumable);
+        assert_eq!(status(&run, None), RunStatus::Resumable);
         fs::write(run.dir.join("summary.json"), "{}").unwrap();
-        assert_eq!(status(&run), RunStatus::Complete);
+        assert_eq!(status(&run, None), RunStatus::Complete);
+        // A finished run short of the spec's steps is resumed to them.
+        fs::write(run.dir.join("summary.json"), r#"{"steps": 2000}"#).unwrap();
+        assert_eq!(status(&run, Some(2000)), RunStatus::Complete);
+        assert_eq!(status(&run, Some(1000)), RunStatus::Complete);
+        assert_eq!(status(&run, Some(4000)), RunStatus::Resumable);
+    }
+
+    /// Existing run directories that the spec does not describe (other settings), or that
+    /// trained without leaving a checkpoint, stop the sweep with a list of them; a run that
+    /// differs only in threads or steps, or that never started, does not.
+    #[test]
+    fn existing_runs_must_be_the_specs() {
+        let tmp = tempfile::tempdir().unwrap();
+        let spec = parse_spec(
+            "tasks = [\"cartpole_swingup\"]\nseeds = [1, 2]\nobs = [\"state\"]\nsteps = 4000\n\
+             out = \"runs\"\n[set]\n\"agent.batch_size\" = 64\n",
+            tmp.path(),
+        )
+        .unwrap();
+        let runs = expand(&spec).unwrap();
+        check_existing(&spec, &runs).unwrap();
+        let write = |run: &RunSpec, cfg: &TrainConfig| {
+            fs::create_dir_all(&run.dir).unwrap();
+            fs::write(run.dir.join("config.toml"), toml::to_string(cfg).unwrap()).unwrap();
+        };
+        let mut same = planned_config(&runs[0], &spec).unwrap();
+        same.threads = 1;
+        same.steps = 1000;
+        write(&runs[0], &same);
+        check_existing(&spec, &runs).unwrap();
+        let mut other = planned_config(&runs[1], &spec).unwrap();
+        other.agent.batch_size = 256;
+        write(&runs[1], &other);
+        let e = check_existing(&spec, &runs).unwrap_err().to_string();
+        assert!(
+            e.contains(
+                "was made with other settings: agent.batch_size = 256 there, 64 in the spec"
+            ),
+            "{e}"
+        );
+        write(&runs[1], &planned_config(&runs[1], &spec).unwrap());
+        fs::write(runs[1].dir.join("metrics.jsonl"), "{}\n").unwrap();
+        let e = check_existing(&spec, &runs).unwrap_err().to_string();
+        assert!(e.contains("has trained but has no checkpoint"), "{e}");
+        assert!(!e.contains(&runs[0].name), "{e}");
+    }
+
+    #[test]
+    fn slurm_time_limits_are_checked() {
+        for ok in ["30", "30:00", "04:00:00", "2-00", "2-04:00", "1-04:00:00"] {
+            assert!(slurm_time_ok(ok), "{ok}");
+        }
+        for bad in [
+            "", "garbage", "4h", "1:2:3:4", "1-", "-1", "1-2-3", "04:00:", "1 2",
+        ] {
+            assert!(!slurm_time_ok(bad), "{bad}");
+        }
     }
 
     #[test]

@@ -156,6 +156,16 @@ pub fn write_trace(opts: &TraceOptions) -> Result<usize, TraceError> {
         .collect();
     env.reset(Some(opts.seed))?;
     if !opts.start_qpos.is_empty() || !opts.start_qvel.is_empty() {
+        if let Some(v) = opts
+            .start_qpos
+            .iter()
+            .chain(&opts.start_qvel)
+            .find(|v| !v.is_finite())
+        {
+            return Err(TraceError::Bad(format!(
+                "--qpos/--qvel: {v} is not a finite number"
+            )));
+        }
         let or_reset = |given: &[f64], reset: &[f64]| {
             if given.is_empty() {
                 reset.to_vec()

@@ -1027,8 +1027,44 @@ fn record_and_tasks_and_doctor() {
         tmp.path().to_str().unwrap(),
     ]);
     assert_exit(&o, 0, &["episode 0: return"]);
-    let (n, w, h) = gif_frames(&tmp.path().join("cartpole_swingup_random_ep0.gif"));
+    let (n, w, h) = gif_frames(&tmp.path().join("cartpole_swingup_random_seed0_ep0.gif"));
     assert_eq!((n, w, h), (1001, 48, 48));
+    // A policy's videos are named by its run, checkpoint and seed, so that recordings of
+    // other policies or seeds stand beside each other.
+    let run_dir = tmp.path().join("trained");
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--obs",
+        "state",
+        "--smoke",
+        "--quiet",
+        "--out",
+        run_dir.to_str().unwrap(),
+        "--set",
+        "steps=1000",
+        "--set",
+        "eval_every=1000",
+    ]);
+    assert_exit(&o, 0, &["done: 1000 env steps"]);
+    for (ck, seed) in [("best", "3"), ("latest", "4")] {
+        let policy = run_dir.join("checkpoints").join(ck).join("agent.ckpt");
+        let o = run(&[
+            "record",
+            "cartpole_swingup",
+            "--policy",
+            policy.to_str().unwrap(),
+            "--size",
+            "32",
+            "--seed",
+            seed,
+            "--out",
+            tmp.path().to_str().unwrap(),
+        ]);
+        assert_exit(&o, 0, &["episode 0: return"]);
+        let gif = tmp.path().join(format!("trained_{ck}_seed{seed}_ep0.gif"));
+        assert_eq!(gif_frames(&gif).1, 32, "{}", gif.display());
+    }
     let o = run(&["record", "cartpole_swingup", "--size", "0"]);
     assert_exit(&o, 2, &["--size"]);
     let o = run(&["doctor"]);
@@ -1386,6 +1422,15 @@ fn trace_writes_the_states_the_env_goes_through() {
         out2.to_str().unwrap(),
     ]);
     assert_exit(&o, 2, &["--qpos/--qvel", "2 qpos"]);
+    let o = run(&[
+        "trace",
+        "cartpole_swingup",
+        "--qpos",
+        "0.1,NaN",
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert_exit(&o, 2, &["--qpos/--qvel: NaN is not a finite number"]);
 }
 
 /// At the default `threads = 0` a run gives its libtorch threads up to other processes: with

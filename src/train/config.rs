@@ -203,6 +203,9 @@ impl TrainConfig {
                 .split_once('=')
                 .ok_or_else(|| format!("--set '{kv}' is not key=value"))?;
             set_path(&mut base, key.trim(), raw.trim())?;
+            // A value of the right kind can still be wrong for its key (a negative count, an
+            // unknown name): say which --set it was.
+            Self::from_toml(base.clone()).map_err(|e| format!("--set {}: {e}", kv.trim()))?;
         }
         Self::from_toml(base)
     }
@@ -324,7 +327,12 @@ mod tests {
         let e = c.with_sets(&["steps=lots".into()]).unwrap_err();
         assert!(e.contains("expected an integer"), "{e}");
         let e = c.with_sets(&["env.gl=vulkan".into()]).unwrap_err();
-        assert!(e.contains("vulkan") || e.contains("variant"), "{e}");
+        assert!(
+            e.contains("--set env.gl=vulkan") && e.contains("vulkan"),
+            "{e}"
+        );
+        let e = c.with_sets(&["agent.batch_size=-1".into()]).unwrap_err();
+        assert!(e.contains("--set agent.batch_size=-1: "), "{e}");
         let p = TrainConfig::preset(Preset::Paper, "cartpole_swingup", ObsMode::Pixels);
         assert!(p.env.render_every_repeat && p.env.action_repeat == 3 && p.agent.batch_size == 16);
         assert_eq!(p.updates_per_step, 1);

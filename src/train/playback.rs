@@ -24,12 +24,17 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
                 arg.display()
             )));
         }
-        let ck = [which, Checkpoint::Latest]
-            .map(|c| arg.join("checkpoints").join(c.name()))
+        let (found, ck) = [which, Checkpoint::Latest]
+            .map(|c| (c, arg.join("checkpoints").join(c.name()).join("agent.ckpt")))
             .into_iter()
-            .map(|d| d.join("agent.ckpt"))
-            .find(|p| p.is_file())
+            .find(|(_, p)| p.is_file())
             .ok_or_else(|| input(format!("{} has no checkpoint", arg.display())))?;
+        if found != which {
+            eprintln!(
+                "note: {} has no {which} checkpoint (no evaluation was saved yet); using {found}",
+                arg.display()
+            );
+        }
         return Ok((arg.to_path_buf(), ck));
     }
     if arg.is_file() {
@@ -207,6 +212,9 @@ pub fn record(o: &RecordOptions, mut done: impl FnMut(&Recording)) -> Result<(),
     let task = o.task.as_str();
     crate::env::make_task(task)?;
     let gl = GlChoice::resolve(o.gl).map_err(|e| TrainError::Input(e.to_string()))?;
+    // The videos' names say whose episodes they are: the task and "random", or the run and
+    // its checkpoint; then the episodes' first seed and the episode.
+    let mut name = format!("{task}_random");
     let (mut env, mut agent) = match &o.policy {
         None => {
             let env = Env::new(EnvConfig {
@@ -233,6 +241,13 @@ pub fn record(o: &RecordOptions, mut done: impl FnMut(&Recording)) -> Result<(),
             }
             let env = Env::new(cfg.env.clone())?;
             let agent = load_agent(&run, &ck, &cfg, &env)?;
+            let base = |p: &Path| {
+                std::fs::canonicalize(p)
+                    .ok()
+                    .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+                    .unwrap_or_else(|| "policy".into())
+            };
+            name = format!("{}_{}", base(&run), base(ck.parent().unwrap_or(&ck)));
             (env, Some(agent))
         }
     };
@@ -257,8 +272,7 @@ pub fn record(o: &RecordOptions, mut done: impl FnMut(&Recording)) -> Result<(),
             ret += ts.reward;
             video.push(viewer.render(env.physics_mut()).map_err(render_failed)?);
         }
-        let which = if agent.is_some() { "policy" } else { "random" };
-        let stem = o.out.join(format!("{task}_{which}_ep{k}"));
+        let stem = o.out.join(format!("{name}_seed{}_ep{k}", o.seed));
         let files = video
             .save(&stem)
             .map_err(|e| TrainError::io(&stem.with_extension("gif"), e))?;
