@@ -608,6 +608,12 @@ fn bad_inputs_exit_2_with_a_message() {
     assert_exit(&o, 2, &["is not key=value"]);
     let o = run(&["train", "cartpole_swingup", "--set", "actor_sync_every=0"]);
     assert_exit(&o, 2, &["actor_sync_every must be at least 1"]);
+    let file = tmp.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    let o = run(&["train", "cartpole_swingup", "--out", file.to_str().unwrap()]);
+    assert_exit(&o, 2, &["is a file, not a directory"]);
+    let o = run(&["eval", file.to_str().unwrap()]);
+    assert_exit(&o, 2, &["is neither a run directory nor a checkpoint"]);
     // Settings that would never train, or train on nonsense, are refused before the run
     // directory is made.
     let out = tmp.path().join("never");

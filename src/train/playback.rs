@@ -38,6 +38,14 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
         return Ok((arg.to_path_buf(), ck));
     }
     if arg.is_file() {
+        let name = arg.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        if name != "agent.ckpt" && name != "policy.safetensors" {
+            return Err(input(format!(
+                "{} is neither a run directory nor a checkpoint (RUN/checkpoints/NAME/agent.ckpt \
+                 or policy.safetensors)",
+                arg.display()
+            )));
+        }
         let run = arg
             .ancestors()
             .nth(3)

@@ -189,6 +189,12 @@ impl RunDir {
     /// `force` (then only the files this program writes are replaced, once its lock is taken).
     pub fn create(path: &Path, force: bool) -> Result<RunDir, TrainError> {
         let mut held = None;
+        if path.exists() && !path.is_dir() {
+            return Err(TrainError::Input(format!(
+                "--out {} is a file, not a directory",
+                path.display()
+            )));
+        }
         if path.exists() {
             let empty = std::fs::read_dir(path)
                 .map(|mut d| d.next().is_none())
@@ -318,8 +324,13 @@ pub fn read_config_file(path: &Path) -> Result<TrainConfig, TrainError> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| TrainError::Input(format!("cannot read {}: {e}", path.display())))?;
     let mut t: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        let line = e
+            .span()
+            .map(|sp| text[..sp.start.min(text.len())].matches('\n').count() + 1)
+            .map(|l| format!(" (line {l})"))
+            .unwrap_or_default();
         TrainError::Input(format!(
-            "{} is not valid TOML: {}",
+            "{} is not valid TOML{line}: {}",
             path.display(),
             e.message()
         ))
