@@ -19,6 +19,27 @@ fn assert_exit(o: &Output, code: i32, needle: &[&str]) {
     assert!(!t.contains("panicked"), "panic in:\n{t}");
 }
 
+/// A finished 1000-env-step smoke run from state in `dir` (one evaluation, at 1000), with
+/// `extra` flags.
+fn state_run_1000(dir: &Path, extra: &[&str]) {
+    let mut args = vec![
+        "train",
+        "cartpole_swingup",
+        "--obs",
+        "state",
+        "--smoke",
+        "--out",
+        dir.to_str().unwrap(),
+        "--quiet",
+        "--set",
+        "steps=1000",
+        "--set",
+        "eval_every=1000",
+    ];
+    args.extend_from_slice(extra);
+    assert_exit(&run(&args), 0, &["done: 1000 env steps"]);
+}
+
 fn gif_frames(path: &Path) -> (usize, u32, u32) {
     use image::AnimationDecoder;
     let f = std::io::BufReader::new(std::fs::File::open(path).unwrap());
@@ -721,21 +742,7 @@ fn run_dirs_are_not_overwritten_and_bad_checkpoints_are_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    let o = run(&[
-        "train",
-        "cartpole_swingup",
-        "--obs",
-        "state",
-        "--smoke",
-        "--out",
-        d,
-        "--quiet",
-        "--set",
-        "steps=1000",
-        "--set",
-        "eval_every=1000",
-    ]);
-    assert_exit(&o, 0, &["done"]);
+    state_run_1000(&dir, &[]);
     let before = std::fs::read(dir.join("checkpoints/latest/agent.ckpt")).unwrap();
     // the same --out again: refused, nothing touched
     let o = run(&[
@@ -889,21 +896,7 @@ fn resumes_that_cannot_go_on_leave_the_run_as_it_was() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    let o = run(&[
-        "train",
-        "cartpole_swingup",
-        "--obs",
-        "state",
-        "--smoke",
-        "--out",
-        d,
-        "--quiet",
-        "--set",
-        "steps=1000",
-        "--set",
-        "eval_every=1000",
-    ]);
-    assert_exit(&o, 0, &["done: 1000 env steps"]);
+    state_run_1000(&dir, &[]);
     let before = tree(&dir);
     let o = run(&["train", "--resume", d]);
     assert_exit(&o, 0, &["is complete at 1000 env steps; nothing to resume"]);
@@ -963,23 +956,7 @@ fn resume_without_a_saved_replay() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    let o = run(&[
-        "train",
-        "cartpole_swingup",
-        "--obs",
-        "state",
-        "--smoke",
-        "--out",
-        d,
-        "--quiet",
-        "--set",
-        "steps=1000",
-        "--set",
-        "eval_every=1000",
-        "--set",
-        "save_replay=false",
-    ]);
-    assert_exit(&o, 0, &["done"]);
+    state_run_1000(&dir, &["--set", "save_replay=false"]);
     assert!(!dir.join("checkpoints/latest/replay.bin").exists());
     let o = run(&["train", "--resume", d, "--steps", "1600", "--quiet"]);
     assert_exit(
@@ -1038,21 +1015,7 @@ fn record_and_tasks_and_doctor() {
     // A policy's videos are named by its run, checkpoint and seed, so that recordings of
     // other policies or seeds stand beside each other.
     let run_dir = tmp.path().join("trained");
-    let o = run(&[
-        "train",
-        "cartpole_swingup",
-        "--obs",
-        "state",
-        "--smoke",
-        "--quiet",
-        "--out",
-        run_dir.to_str().unwrap(),
-        "--set",
-        "steps=1000",
-        "--set",
-        "eval_every=1000",
-    ]);
-    assert_exit(&o, 0, &["done: 1000 env steps"]);
+    state_run_1000(&run_dir, &[]);
     for (ck, seed) in [("best", "3"), ("latest", "4")] {
         let policy = run_dir.join("checkpoints").join(ck).join("agent.ckpt");
         let o = run(&[

@@ -234,16 +234,11 @@ mod tests {
         assert_eq!(crc32c(b"123456789"), 0xE306_9283);
     }
 
-    #[test]
-    fn records_are_framed() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut w = EventWriter::create(dir.path()).unwrap();
-        w.scalar("eval/return", 10, 1.5).unwrap();
-        w.flush().unwrap();
-        let bytes = std::fs::read(w.path()).unwrap();
-        // walk the records: length, crc(length), data, crc(data)
+    /// The data of each record of an event file, its framing checked: length, masked CRC of
+    /// the length, data, masked CRC of the data.
+    fn framed_records(bytes: &[u8]) -> Vec<&[u8]> {
+        let mut out = Vec::new();
         let mut i = 0;
-        let mut n = 0;
         while i < bytes.len() {
             let len = u64::from_le_bytes(bytes[i..i + 8].try_into().unwrap()) as usize;
             assert_eq!(
@@ -255,10 +250,20 @@ mod tests {
                 u32::from_le_bytes(bytes[i + 12 + len..i + 16 + len].try_into().unwrap()),
                 masked_crc(data)
             );
+            out.push(data);
             i += 16 + len;
-            n += 1;
         }
-        assert_eq!(n, 2);
+        out
+    }
+
+    #[test]
+    fn records_are_framed() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = EventWriter::create(dir.path()).unwrap();
+        w.scalar("eval/return", 10, 1.5).unwrap();
+        w.flush().unwrap();
+        let bytes = std::fs::read(w.path()).unwrap();
+        assert_eq!(framed_records(&bytes).len(), 2);
         assert!(bytes.windows(11).any(|w| w == b"eval/return"));
     }
 
@@ -274,13 +279,7 @@ mod tests {
         w.scalar("eval/return", 300, 1.5).unwrap();
         w.flush().unwrap();
         let bytes = std::fs::read(w.path()).unwrap();
-        let mut records = Vec::new();
-        let mut i = 0;
-        while i < bytes.len() {
-            let len = u64::from_le_bytes(bytes[i..i + 8].try_into().unwrap()) as usize;
-            records.push(&bytes[i + 12..i + 12 + len]);
-            i += 16 + len;
-        }
+        let records = framed_records(&bytes);
         assert_eq!(records.len(), 2);
         for r in &records {
             assert_eq!(r[0], 0x09, "wall_time: field 1, 64-bit");
