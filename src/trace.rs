@@ -147,6 +147,21 @@ pub fn write_trace(opts: &TraceOptions) -> Result<usize, TraceError> {
         path: opts.out.clone(),
         err,
     })?;
+    // A trace's files are all of one run: frames of an earlier trace into the same folder go.
+    let old_frames = std::fs::read_dir(&opts.out)
+        .map_err(|err| TraceError::Io {
+            path: opts.out.clone(),
+            err,
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("frame_") && n.ends_with(".rgb"))
+        });
+    for p in old_frames {
+        std::fs::remove_file(&p).map_err(|err| TraceError::Io { path: p, err })?;
+    }
     let steps = opts.steps.min(env.episode_agent_steps());
     let frame_steps: Vec<usize> = opts
         .frame_steps
@@ -244,7 +259,8 @@ pub fn write_trace(opts: &TraceOptions) -> Result<usize, TraceError> {
 pub struct TraceArgs {
     /// Task name (see `ddpg-pixels tasks`).
     pub task: String,
-    /// Output directory: trace.json and frame_SSSS.rgb files (created; files in it are replaced).
+    /// Output directory: trace.json and frame_SSSS.rgb files (created; an earlier trace's files in
+    /// it are replaced).
     #[arg(long)]
     pub out: PathBuf,
     /// Seed of the episode start and of the actions.

@@ -1400,6 +1400,25 @@ fn trace_writes_the_states_the_env_goes_through() {
         out2.to_str().unwrap(),
     ]);
     assert_exit(&o, 2, &["--qpos/--qvel: NaN is not a finite number"]);
+
+    // A new trace into the first one's folder leaves none of its frames behind.
+    assert!(out.join("frame_0030.rgb").is_file());
+    let o = run(&[
+        "trace",
+        "cartpole_swingup",
+        "--steps",
+        "1",
+        "--frames",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_exit(&o, 0, &[]);
+    assert!(out.join("frame_0000.rgb").is_file());
+    assert!(
+        !out.join("frame_0030.rgb").exists(),
+        "an old frame was left"
+    );
 }
 
 /// At the default `threads = 0` a run gives its libtorch threads up to other processes: with
