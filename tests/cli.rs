@@ -1426,6 +1426,11 @@ fn trace_writes_the_states_the_env_goes_through() {
 #[test]
 fn a_busy_machine_takes_threads_away() {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if cores < 2 {
+        // With one core the run starts at one thread: nothing could be taken away.
+        eprintln!("a_busy_machine_takes_threads_away: not checked on a machine with one core");
+        return;
+    }
     let mut spinners: Vec<std::process::Child> = (0..cores)
         .map(|_| {
             std::process::Command::new("sh")
