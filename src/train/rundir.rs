@@ -196,8 +196,9 @@ impl RunDir {
             )));
         }
         if path.exists() {
+            // Empty, or holding only a lock file (left by a run that failed to start).
             let empty = std::fs::read_dir(path)
-                .map(|mut d| d.next().is_none())
+                .map(|mut d| d.all(|e| e.is_ok_and(|e| e.file_name() == LOCK_FILE)))
                 .unwrap_or(false);
             if !empty && !force {
                 return Err(TrainError::Input(format!(
@@ -380,5 +381,44 @@ impl std::str::FromStr for Checkpoint {
             .into_iter()
             .find(|c| c.name() == s)
             .ok_or_else(|| format!("must be best or latest, not '{s}'"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A run directory is held while its `RunDir` lives: another `create` (even with force)
+    /// or `open` of it is refused, and it is free again once dropped. A folder holding only
+    /// a lock file counts as empty.
+    #[test]
+    fn run_directories_are_locked_while_held() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("run");
+        let held = RunDir::create(&path, false).unwrap();
+        std::fs::write(path.join("config.toml"), "").unwrap();
+        let pid = std::process::id().to_string();
+        assert_eq!(std::fs::read_to_string(path.join(LOCK_FILE)).unwrap(), pid);
+        for e in [
+            RunDir::create(&path, true).err().unwrap(),
+            RunDir::open(&path).err().unwrap(),
+        ] {
+            let m = e.to_string();
+            assert!(
+                m.contains("in use by another ddpg-pixels process") && m.contains(&pid),
+                "{m}"
+            );
+        }
+        assert!(path.join("config.toml").is_file(), "a held run lost a file");
+        drop(held);
+        RunDir::open(&path).unwrap();
+
+        let only_lock = tmp.path().join("fresh");
+        std::fs::create_dir_all(&only_lock).unwrap();
+        std::fs::write(only_lock.join(LOCK_FILE), "1").unwrap();
+        RunDir::create(&only_lock, false).unwrap();
+        std::fs::write(only_lock.join("notes.txt"), "mine").unwrap();
+        let m = RunDir::create(&only_lock, false).err().unwrap().to_string();
+        assert!(m.contains("already exists"), "{m}");
     }
 }
