@@ -479,15 +479,8 @@ pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
     // The report's own curves.csv may not be one of its inputs: writing it would lose them.
     let own = std::fs::canonicalize(a.out.join("curves.csv")).ok();
     for p in &a.anchor {
-        let files = if p.is_dir() {
-            std::fs::read_dir(p)
-                .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
-                .unwrap_or_default()
-        } else {
-            vec![p.clone()]
-        };
         if let Some(own) = &own
-            && files
+            && compare::anchor_files(p)?
                 .iter()
                 .any(|f| std::fs::canonicalize(f).ok().as_ref() == Some(own))
         {

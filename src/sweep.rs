@@ -340,10 +340,6 @@ pub fn run(args: &SweepArgs) -> Result<(), SweepError> {
         if cpus == 0 {
             return Err(input("--cpus-per-task must be at least 1"));
         }
-        // Slurm does not create the folder of `--output`.
-        fs::create_dir_all(&spec.out).map_err(|e| {
-            SweepError::Runtime(format!("cannot create {}: {e}", spec.out.display()))
-        })?;
         if let Some(t) = &args.time
             && !slurm_time_ok(t)
         {
@@ -364,6 +360,10 @@ pub fn run(args: &SweepArgs) -> Result<(), SweepError> {
                 )));
             }
         }
+        // Slurm does not create the folder of `--output`.
+        fs::create_dir_all(&spec.out).map_err(|e| {
+            SweepError::Runtime(format!("cannot create {}: {e}", spec.out.display()))
+        })?;
         let opts = SlurmOptions {
             partition: args.partition.clone(),
             time: args.time.clone(),

@@ -426,53 +426,45 @@ impl AgentConfig {
     /// Checks value ranges; called by `Agent::new`.
     pub fn validate(&self) -> Result<(), AgentError> {
         let bad = |m: String| Err(AgentError::Config(m));
+        // Every real-valued setting, with the least value it may take (beside being finite).
+        #[derive(PartialEq)]
+        enum Least {
+            Any,
+            AboveZero,
+            Zero,
+        }
+        use Least::{AboveZero, Any, Zero};
         let reals = [
-            ("actor_lr", self.actor_lr),
-            ("critic_lr", self.critic_lr),
-            ("adam_beta1", self.adam_beta1),
-            ("adam_beta2", self.adam_beta2),
-            ("adam_eps", self.adam_eps),
-            ("critic_weight_decay", self.critic_weight_decay),
-            ("tau", self.tau),
-            ("encoder_tau", self.encoder_tau),
-            ("actor_pre_tanh_l2", self.actor_pre_tanh_l2),
-            ("reward_scale", self.reward_scale),
-            ("gamma", self.gamma),
-            ("final_layer_init", self.final_layer_init),
-            ("ou_theta", self.ou_theta),
-            ("ou_sigma", self.ou_sigma),
-            ("ou_dt", self.ou_dt),
-            ("std_start", self.std_start),
-            ("std_end", self.std_end),
-            ("target_noise", self.target_noise),
-            ("target_noise_clip", self.target_noise_clip),
+            ("actor_lr", self.actor_lr, AboveZero),
+            ("critic_lr", self.critic_lr, AboveZero),
+            ("adam_beta1", self.adam_beta1, Any),
+            ("adam_beta2", self.adam_beta2, Any),
+            ("adam_eps", self.adam_eps, AboveZero),
+            ("critic_weight_decay", self.critic_weight_decay, Zero),
+            ("tau", self.tau, Any),
+            ("encoder_tau", self.encoder_tau, Any),
+            ("actor_pre_tanh_l2", self.actor_pre_tanh_l2, Zero),
+            ("reward_scale", self.reward_scale, AboveZero),
+            ("gamma", self.gamma, Any),
+            ("final_layer_init", self.final_layer_init, Zero),
+            ("ou_theta", self.ou_theta, Zero),
+            ("ou_sigma", self.ou_sigma, Zero),
+            ("ou_dt", self.ou_dt, AboveZero),
+            ("std_start", self.std_start, Zero),
+            ("std_end", self.std_end, Zero),
+            ("target_noise", self.target_noise, Zero),
+            ("target_noise_clip", self.target_noise_clip, Zero),
         ];
-        if let Some((name, v)) = reals.iter().find(|(_, v)| !v.is_finite()) {
+        if let Some((name, v, _)) = reals.iter().find(|(_, v, _)| !v.is_finite()) {
             return bad(format!("agent.{name} must be a finite number, got {v}"));
         }
-        let positive = [
-            ("actor_lr", self.actor_lr),
-            ("critic_lr", self.critic_lr),
-            ("adam_eps", self.adam_eps),
-            ("reward_scale", self.reward_scale),
-            ("ou_dt", self.ou_dt),
-        ];
-        if let Some((name, v)) = positive.iter().find(|(_, v)| *v <= 0.0) {
-            return bad(format!("agent.{name} must be > 0, got {v}"));
-        }
-        let non_negative = [
-            ("critic_weight_decay", self.critic_weight_decay),
-            ("actor_pre_tanh_l2", self.actor_pre_tanh_l2),
-            ("final_layer_init", self.final_layer_init),
-            ("ou_theta", self.ou_theta),
-            ("ou_sigma", self.ou_sigma),
-            ("std_start", self.std_start),
-            ("std_end", self.std_end),
-            ("target_noise", self.target_noise),
-            ("target_noise_clip", self.target_noise_clip),
-        ];
-        if let Some((name, v)) = non_negative.iter().find(|(_, v)| *v < 0.0) {
-            return bad(format!("agent.{name} must be >= 0, got {v}"));
+        for (name, v, least) in &reals {
+            if *least == AboveZero && *v <= 0.0 {
+                return bad(format!("agent.{name} must be > 0, got {v}"));
+            }
+            if *least == Zero && *v < 0.0 {
+                return bad(format!("agent.{name} must be >= 0, got {v}"));
+            }
         }
         if self.batch_size > self.replay_capacity {
             return bad(format!(

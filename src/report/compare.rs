@@ -647,23 +647,29 @@ impl Anchor {
 /// task) or the `curves.csv` of an earlier `compare` (group, env_step, eval_return_mean, and
 /// task where it has one), a saved result. One [`Anchor`] per agent (or group) and task.
 pub fn read_anchors(path: &Path) -> Result<Vec<Anchor>, CompareError> {
-    if path.is_dir() {
-        let files = entries(path, "--anchor ", |p| {
-            p.extension().is_some_and(|x| x == "csv")
-        })?;
-        if files.is_empty() {
-            return Err(CompareError::Input(format!(
-                "--anchor {}: the folder holds no .csv file",
-                path.display()
-            )));
-        }
-        let mut out = Vec::new();
-        for f in files {
-            out.extend(read_anchor_csv(&f)?);
-        }
-        return Ok(out);
+    let mut out = Vec::new();
+    for f in anchor_files(path)? {
+        out.extend(read_anchor_csv(&f)?);
     }
-    read_anchor_csv(path)
+    Ok(out)
+}
+
+/// The CSV files an `--anchor` stands for: the file itself, or a folder's `*.csv` files in
+/// name order (a folder without one is an error).
+pub fn anchor_files(path: &Path) -> Result<Vec<PathBuf>, CompareError> {
+    if !path.is_dir() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let files = entries(path, "--anchor ", |p| {
+        p.extension().is_some_and(|x| x == "csv")
+    })?;
+    if files.is_empty() {
+        return Err(CompareError::Input(format!(
+            "--anchor {}: the folder holds no .csv file",
+            path.display()
+        )));
+    }
+    Ok(files)
 }
 
 /// The registry's name of a task named `name` in a published CSV: DrQ-v2's CSVs call

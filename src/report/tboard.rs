@@ -256,13 +256,18 @@ mod tests {
         out
     }
 
-    #[test]
-    fn records_are_framed() {
+    /// The bytes of a new event file holding one scalar, `eval/return` = 1.5 at `step`.
+    fn one_scalar_file(step: i64) -> Vec<u8> {
         let dir = tempfile::tempdir().unwrap();
         let mut w = EventWriter::create(dir.path()).unwrap();
-        w.scalar("eval/return", 10, 1.5).unwrap();
+        w.scalar("eval/return", step, 1.5).unwrap();
         w.flush().unwrap();
-        let bytes = std::fs::read(w.path()).unwrap();
+        std::fs::read(w.path()).unwrap()
+    }
+
+    #[test]
+    fn records_are_framed() {
+        let bytes = one_scalar_file(10);
         assert_eq!(framed_records(&bytes).len(), 2);
         assert!(bytes.windows(11).any(|w| w == b"eval/return"));
     }
@@ -274,11 +279,7 @@ mod tests {
     /// (field 2, a little-endian f32).
     #[test]
     fn events_are_tensorboards_protobuf_messages() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut w = EventWriter::create(dir.path()).unwrap();
-        w.scalar("eval/return", 300, 1.5).unwrap();
-        w.flush().unwrap();
-        let bytes = std::fs::read(w.path()).unwrap();
+        let bytes = one_scalar_file(300);
         let records = framed_records(&bytes);
         assert_eq!(records.len(), 2);
         for r in &records {

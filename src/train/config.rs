@@ -176,16 +176,9 @@ impl TrainConfig {
 
     /// Deep-merge a config file's table onto this config.
     pub fn merge_file(&self, text: &str) -> Result<TrainConfig, String> {
-        let mut over: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            let at = e
-                .span()
-                .map(|sp| {
-                    let line = text[..sp.start.min(text.len())].matches('\n').count() + 1;
-                    format!(" (line {line})")
-                })
-                .unwrap_or_default();
-            format!("not valid TOML{at}: {}", e.message())
-        })?;
+        let mut over: toml::Table = text
+            .parse()
+            .map_err(|e| format!("not valid TOML{}", toml_error(text, &e)))?;
         // A run's config.toml can be handed back: its [meta] table (command, commit, date) is
         // a record of that run, not a setting.
         over.remove("meta");
@@ -209,6 +202,18 @@ impl TrainConfig {
         }
         Self::from_toml(base)
     }
+}
+
+/// A TOML parse error of `text` as the messages end it: ` (line N): what`.
+pub fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    let at = e
+        .span()
+        .map(|sp| {
+            let line = text[..sp.start.min(text.len())].matches('\n').count() + 1;
+            format!(" (line {line})")
+        })
+        .unwrap_or_default();
+    format!("{at}: {}", e.message())
 }
 
 fn merge(dst: &mut toml::Table, src: toml::Table, prefix: &str) -> Result<(), String> {

@@ -324,16 +324,11 @@ impl RunDir {
 pub fn read_config_file(path: &Path) -> Result<TrainConfig, TrainError> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| TrainError::Input(format!("cannot read {}: {e}", path.display())))?;
-    let mut t: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-        let line = e
-            .span()
-            .map(|sp| text[..sp.start.min(text.len())].matches('\n').count() + 1)
-            .map(|l| format!(" (line {l})"))
-            .unwrap_or_default();
+    let mut t: toml::Table = text.parse().map_err(|e| {
         TrainError::Input(format!(
-            "{} is not valid TOML{line}: {}",
+            "{} is not valid TOML{}",
             path.display(),
-            e.message()
+            super::config::toml_error(&text, &e)
         ))
     })?;
     t.remove("meta");
