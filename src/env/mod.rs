@@ -267,6 +267,12 @@ impl Env {
         self.renderer.as_ref().map(Renderer::backend)
     }
 
+    /// The look the observations are rendered in, `Cheap` or `Dmc` (None for state).
+    pub fn look(&self) -> Option<RenderQuality> {
+        self.backend()
+            .map(|b| crate::render::resolve_quality(self.cfg.quality, b))
+    }
+
     /// Observation shape.
     pub fn observation_spec(&self) -> ObsSpec {
         match self.cfg.obs {
@@ -577,6 +583,10 @@ pub fn load_model(source: ModelSource) -> Result<MjModel, EnvError> {
                      dm_control's suite/ folder)",
                     path.display()
                 )));
+            }
+            if std::env::var_os(task::SUITE_UNCHECKED_VAR).is_none_or(|v| v.is_empty() || v == "0")
+            {
+                task::verify_suite_files(&dir, file).map_err(EnvError::Model)?;
             }
             MjModel::from_xml(&path)
                 .map_err(|e| EnvError::Model(format!("{}: {e}", path.display())))

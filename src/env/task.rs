@@ -47,6 +47,63 @@ pub fn suite_dir() -> Option<PathBuf> {
         .or_else(|| option_env!("DDPG_PIXELS_SUITE_DIR").map(PathBuf::from))
 }
 
+/// The dm_control release whose Control Suite files the tasks load (`scripts/setup-deps`
+/// installs the same one).
+pub const SUITE_VERSION: &str = "1.0.52";
+
+/// SHA-256 of every Control Suite file the tasks load (each task's model and the `common/`
+/// files they all include), as the dm_control wheel ships them, in `sha256sum` format.
+const SUITE_SHA256: &str = include_str!("../../assets/dmc-suite-1.0.52.sha256");
+
+/// Environment variable that lets the tasks load suite files that differ from dm_control's.
+pub const SUITE_UNCHECKED_VAR: &str = "DDPG_PIXELS_SUITE_UNCHECKED";
+
+/// The pinned SHA-256 of a suite file (a path relative to the suite folder), if it has one.
+pub fn suite_sha256(file: &str) -> Option<&'static str> {
+    SUITE_SHA256.lines().find_map(|l| {
+        let (hash, name) = l.split_once("  ")?;
+        (name == file).then_some(hash)
+    })
+}
+
+/// Checks that `file` of the suite folder `dir`, and the `common/` files every suite model
+/// includes, are dm_control's own bytes, so a task runs dm_control's model and look exactly. A
+/// file edited in place (a copy changed for an experiment) is refused with the name of the
+/// file; `DDPG_PIXELS_SUITE_UNCHECKED=1` allows it.
+pub fn verify_suite_files(dir: &std::path::Path, file: &str) -> Result<(), String> {
+    use sha2::Digest;
+    let common = SUITE_SHA256
+        .lines()
+        .filter_map(|l| l.split_once("  ").map(|(_, n)| n))
+        .filter(|n| n.starts_with("common/"));
+    for name in std::iter::once(file).chain(common) {
+        let expected = suite_sha256(name).ok_or_else(|| {
+            format!("{name} is not one of the pinned dm_control {SUITE_VERSION} suite files")
+        })?;
+        let path = dir.join(name);
+        let bytes = std::fs::read(&path).map_err(|e| {
+            format!(
+                "{}: {e} (run scripts/setup-deps, or set DDPG_PIXELS_SUITE to dm_control's \
+                 suite/ folder)",
+                path.display()
+            )
+        })?;
+        let got: String = sha2::Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        if got != expected {
+            return Err(format!(
+                "{} is not dm_control {SUITE_VERSION}'s file (SHA-256 {got}, expected \
+                 {expected}): run scripts/setup-deps to restore the suite's models, or set \
+                 {SUITE_UNCHECKED_VAR}=1 to run on the changed file",
+                path.display()
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// A control task on a MuJoCo model: reset distribution, reward, state observation.
 pub trait Task: Send {
     /// The registry name, e.g. `cartpole_swingup`.
