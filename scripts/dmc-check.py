@@ -54,26 +54,10 @@ def skip_missing_fields():
 MISSING_FIELDS = skip_missing_fields()
 
 from dm_control import suite  # noqa: E402  (after the shim: suite.load builds indexers)
+from dmc_tasks import TASKS, flat_obs  # noqa: E402
 
 LIMIT_STATE = 1e-3
 LIMIT_FRAME_MAD = 2.0
-
-# Our task name -> dm_control (domain, task).
-TASKS = {
-    "cartpole_swingup": ("cartpole", "swingup"),
-    "cartpole_balance": ("cartpole", "balance"),
-    "reacher_easy": ("reacher", "easy"),
-    "reacher_hard": ("reacher", "hard"),
-    "finger_spin": ("finger", "spin"),
-    "cheetah_run": ("cheetah", "run"),
-    "walker_walk": ("walker", "walk"),
-    "ball_in_cup_catch": ("ball_in_cup", "catch"),
-    "pendulum_swingup": ("pendulum", "swingup"),
-}
-
-
-def flat_obs(obs):
-    return np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in obs.values()])
 
 
 def load(tr):

@@ -88,6 +88,23 @@ fn check_run_dir(dir: &Path, steps: u64) {
                 .is_file()
         );
     }
+    // the policy file says how to run it: the env settings, and for pixels the look
+    let desc = ddpg_pixels::agent::policy_file::read_metadata(
+        &dir.join("checkpoints/latest/policy.safetensors"),
+    )
+    .unwrap()
+    .expect("policy file without its description");
+    let env = &desc["env"];
+    assert_eq!(env["task"], cfg.env.task.as_str(), "{env}");
+    assert_eq!(env["action_repeat"], cfg.env.action_repeat, "{env}");
+    assert_eq!(env["frame_stack"], cfg.env.frame_stack, "{env}");
+    match (cfg.env.obs, cfg.env.quality) {
+        (ddpg_pixels::env::ObsMode::State, _) => assert!(env.get("look").is_none(), "{env}"),
+        (_, ddpg_pixels::render::RenderQuality::Auto) => {
+            assert!(env["look"] == "cheap" || env["look"] == "dmc", "{env}")
+        }
+        (_, q) => assert_eq!(env["look"], serde_json::to_value(q).unwrap(), "{env}"),
+    }
     // the video: one frame at reset and one per agent step, at the configured size
     let gif = dir.join("videos").join(format!("eval_{steps:08}.gif"));
     let (n, w, h) = gif_frames(&gif);

@@ -17,6 +17,7 @@ use tch::{Device, Kind, Tensor};
 
 use super::config::PixelRange;
 use super::{Agent, AgentConfig, AgentError, ObsSpec};
+use crate::render::RenderQuality;
 
 /// The metadata key holding the JSON description.
 pub const METADATA_KEY: &str = "ddpg_pixels";
@@ -34,7 +35,8 @@ const BN_EPS: f64 = 1e-5;
 pub struct EnvInfo {
     /// Task name.
     pub task: String,
-    /// Physics steps per action (the action is held, the rewards summed).
+    /// Env steps per action (the action is held, the rewards summed); each env step is the
+    /// task's own control step of one or more physics steps.
     pub action_repeat: usize,
     /// Frames stacked along the channel axis (pixels).
     pub frame_stack: usize,
@@ -48,6 +50,10 @@ pub struct EnvInfo {
     pub action_low: Vec<f32>,
     /// Upper bounds.
     pub action_high: Vec<f32>,
+    /// The look the frames were rendered in, `cheap` or `dmc` (pixels; absent in older files
+    /// and for state).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub look: Option<RenderQuality>,
 }
 
 fn err(path: &Path, msg: impl Into<String>) -> AgentError {

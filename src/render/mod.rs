@@ -216,15 +216,25 @@ pub fn error_chain(e: &dyn std::error::Error) -> String {
     s
 }
 
+/// The look a render quality gives on a back end: `Cheap` or `Dmc`, never `Auto`.
+pub fn resolve_quality(quality: RenderQuality, backend: GlBackend) -> RenderQuality {
+    match quality {
+        RenderQuality::Auto => {
+            // Both back ends run on Mesa's software rasteriser on a CPU machine; on an NVIDIA
+            // EGL device the DMC look is affordable, and auto keeps the cheap look for llvmpipe.
+            if backend == GlBackend::Osmesa || !egl::hardware_egl_likely() {
+                RenderQuality::Cheap
+            } else {
+                RenderQuality::Dmc
+            }
+        }
+        q => q,
+    }
+}
+
 /// Apply a render quality to the model's visual settings, before any context is made.
 pub fn apply_quality(physics: &mut Physics, quality: RenderQuality, backend: GlBackend) {
-    let cheap = match quality {
-        RenderQuality::Cheap => true,
-        RenderQuality::Dmc => false,
-        // Both back ends run on Mesa's software rasteriser on a CPU machine; on an NVIDIA
-        // EGL device the DMC look is affordable, and auto keeps the cheap look for llvmpipe.
-        RenderQuality::Auto => backend == GlBackend::Osmesa || !egl::hardware_egl_likely(),
-    };
+    let cheap = resolve_quality(quality, backend) == RenderQuality::Cheap;
     let q = &mut physics.model_vis_mut().quality;
     if cheap {
         q.shadowsize = 0;

@@ -806,6 +806,7 @@ impl Trainer {
             render_every_repeat: e.render_every_repeat,
             action_low: a.low.clone(),
             action_high: a.high.clone(),
+            look: self.env.look(),
         }
     }
 
