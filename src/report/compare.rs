@@ -11,6 +11,15 @@ use super::{EvalRow, read_eval_rows, stats};
 use crate::train::Summary;
 use crate::train::config::TrainConfig;
 
+/// "mean ± std" over `n` seeds, or the value alone for one seed (whose spread is unknown).
+fn mean_std(mean: f64, std: f64, n: usize) -> String {
+    if n == 1 {
+        format!("{mean:.0}")
+    } else {
+        format!("{mean:.0} ± {std:.0}")
+    }
+}
+
 /// A comparison's failure: bad input (runs, anchor file) or a report that could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum CompareError {
@@ -193,9 +202,8 @@ impl Comparison {
                 match v {
                     Some(v) => {
                         md.push_str(&format!(
-                            " {:.0} ± {:.0} ({}) |",
-                            v.mean,
-                            v.std,
+                            " {} ({}) |",
+                            mean_std(v.mean, v.std, v.values.len()),
                             v.values.len()
                         ));
                         strata[col].push(v.values);
@@ -255,9 +263,8 @@ impl Comparison {
             |v: Option<f64>, p: usize| v.map(|v| format!("{v:.p$}")).unwrap_or_else(|| "-".into());
         let cells = |v: Option<stats::Summary>| match v {
             Some(v) => format!(
-                " {:.0} ± {:.0} ({}) | {:.0} [{:.0}, {:.0}] |",
-                v.mean,
-                v.std,
+                " {} ({}) | {:.0} [{:.0}, {:.0}] |",
+                mean_std(v.mean, v.std, v.values.len()),
                 v.values
                     .iter()
                     .map(|x| format!("{x:.0}"))
@@ -920,16 +927,16 @@ mod tests {
         let (cart_part, walker_part) = md[cart..].split_at(walker - cart);
         assert!(md[..cart].contains("### Return at 100k env steps"), "{md}");
         assert!(
-            cart_part.contains("| pixels / default | 1 | 500 ± 0 (500)"),
+            cart_part.contains("| pixels / default | 1 | 500 (500)"),
             "{md}"
         );
         assert!(
-            cart_part.contains("| state / default | 1 | 800 ± 0 (800)"),
+            cart_part.contains("| state / default | 1 | 800 (800)"),
             "{md}"
         );
         assert!(!cart_part.contains("300"), "{md}");
         assert!(
-            walker_part.contains("| pixels / default | 1 | 300 ± 0 (300)"),
+            walker_part.contains("| pixels / default | 1 | 300 (300)"),
             "{md}"
         );
         assert!(!walker_part.contains("800"), "{md}");
@@ -1049,7 +1056,7 @@ mod tests {
         assert!(pixels.contains("| 600 ± 141 (700, 500) |"), "{pixels}");
         assert!(
             md.lines()
-                .any(|l| l.starts_with("| state / default | 1 | 300 ± 0 (300)")),
+                .any(|l| l.starts_with("| state / default | 1 | 300 (300)")),
             "{md}"
         );
         assert!(md.contains("sample standard deviation"), "{md}");
@@ -1170,7 +1177,7 @@ mod tests {
         );
         assert_eq!(
             line("| walker_walk |"),
-            "| walker_walk | 300 ± 0 (1) | 900 ± 0 (1) | 200 ± 141 (2) |"
+            "| walker_walk | 300 (1) | 900 (1) | 200 ± 141 (2) |"
         );
         assert!(!md.contains("cheetah"), "{md}");
         assert!(
