@@ -72,14 +72,16 @@ pub fn suite_sha256(file: &str) -> Option<&'static str> {
 /// file; `DDPG_PIXELS_SUITE_UNCHECKED=1` allows it.
 pub fn verify_suite_files(dir: &std::path::Path, file: &str) -> Result<(), String> {
     use sha2::Digest;
-    let common = SUITE_SHA256
+    if suite_sha256(file).is_none() {
+        return Err(format!(
+            "{file} is not one of the pinned dm_control {SUITE_VERSION} suite files"
+        ));
+    }
+    let pinned = SUITE_SHA256
         .lines()
-        .filter_map(|l| l.split_once("  ").map(|(_, n)| n))
-        .filter(|n| n.starts_with("common/"));
-    for name in std::iter::once(file).chain(common) {
-        let expected = suite_sha256(name).ok_or_else(|| {
-            format!("{name} is not one of the pinned dm_control {SUITE_VERSION} suite files")
-        })?;
+        .filter_map(|l| l.split_once("  "))
+        .filter(|(_, n)| *n == file || n.starts_with("common/"));
+    for (expected, name) in pinned {
         let path = dir.join(name);
         let bytes = std::fs::read(&path).map_err(|e| {
             format!(
