@@ -320,16 +320,18 @@ impl Comparison {
         for g in self.groups.values() {
             for (seed, dir, rows, _) in &g.runs {
                 for r in rows {
+                    let run = dir
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default();
                     csv.push_str(&format!(
                         "{},{seed},{},{},{:.3},{:.3},{}\n",
-                        g.label,
-                        dir.file_name()
-                            .map(|n| n.to_string_lossy().into_owned())
-                            .unwrap_or_default(),
+                        csv_field(&g.label),
+                        csv_field(&run),
                         r.step,
                         r.mean,
                         r.std,
-                        g.task
+                        csv_field(&g.task)
                     ));
                 }
             }
@@ -688,12 +690,47 @@ fn registry_name(name: &str) -> &str {
     }
 }
 
+/// A CSV field as RFC 4180 writes it: quoted, with inner quotes doubled, when it holds a
+/// comma, a quote or a line break (a group label such as `pixels / default (a=1, b=2)`).
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// The fields of one CSV line, reading quoted fields as [`csv_field`] writes them.
+fn csv_fields(line: &str) -> Vec<String> {
+    let mut fields = Vec::new();
+    let mut cur = String::new();
+    let mut quoted = false;
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        match (c, quoted) {
+            ('"', true) if chars.peek() == Some(&'"') => {
+                cur.push('"');
+                chars.next();
+            }
+            ('"', true) => quoted = false,
+            ('"', false) if cur.trim().is_empty() => {
+                cur.clear();
+                quoted = true;
+            }
+            (',', false) => fields.push(std::mem::take(&mut cur)),
+            (c, _) => cur.push(c),
+        }
+    }
+    fields.push(cur);
+    fields
+}
+
 fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
     let text = std::fs::read_to_string(path).map_err(|e| {
         CompareError::Input(format!("cannot read --anchor {}: {e}", path.display()))
     })?;
     let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let header = csv_fields(lines.next().unwrap_or(""));
     let col = |n: &str| header.iter().position(|h| h.trim() == n);
     let published = (col("agent"), col("frame"), col("episode_reward"));
     let saved = (col("group"), col("env_step"), col("eval_return_mean"));
@@ -716,7 +753,7 @@ fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
         if l.trim().is_empty() {
             continue;
         }
-        let f: Vec<&str> = l.split(',').collect();
+        let f = csv_fields(l);
         // A row that does not read is an error, not a row left out: a result is never shown
         // from part of a file without saying so.
         let bad = |what: &str| {
@@ -899,6 +936,41 @@ mod tests {
             [step_label(100_000), step_label(1500), step_label(300)],
             ["100k", "1500", "300"]
         );
+    }
+
+    /// A group label with commas (several settings off the preset) and quotes survives the
+    /// round trip through `curves.csv` as a saved result.
+    #[test]
+    fn labels_with_commas_read_back_from_curves_csv() {
+        for s in ["plain", "a (x=1, y=2)", "say \"hi\", twice", ""] {
+            assert_eq!(csv_fields(&format!("1,{},2", csv_field(s))), ["1", s, "2"]);
+        }
+        assert_eq!(csv_fields("a,,b"), ["a", "", "b"]);
+        let tmp = tempfile::tempdir().unwrap();
+        let d = fake_run(
+            tmp.path(),
+            "r",
+            ObsMode::Pixels,
+            3,
+            &[(1000, 5.0), (2000, 9.5)],
+        );
+        let mut c = crate::train::rundir::read_config_file(&d.join("config.toml")).unwrap();
+        c.agent.augment = false;
+        c.agent.precision = crate::agent::Precision::Fp32;
+        std::fs::write(
+            d.join("config.toml"),
+            toml::to_string(&c.to_toml()).unwrap(),
+        )
+        .unwrap();
+        let label = "pixels / default (agent.augment=false, agent.precision=fp32)";
+        let cmp = Comparison::of_runs(vec![(d, c)]).unwrap();
+        let csv = tmp.path().join("curves.csv");
+        std::fs::write(&csv, cmp.curves_csv()).unwrap();
+        let saved = read_anchors(&csv).unwrap();
+        assert_eq!(saved.len(), 1, "{saved:?}");
+        assert_eq!(saved[0].agent, label);
+        assert_eq!(saved[0].task.as_deref(), Some("cartpole_swingup"));
+        assert_eq!(saved[0].seeds, [BTreeMap::from([(1000, 5.0), (2000, 9.5)])]);
     }
 
     #[test]
