@@ -169,6 +169,10 @@ fn updates(c: &mut Criterion) {
     heads.actor_trunk = true;
     heads.hidden = vec![1024, 1024];
     bench_update(c, "default_pixel_trunk_h1024", &heads, PIXELS, 256);
+    // The default without the critic heads' LayerNorm: what the LayerNorm costs.
+    let mut no_ln = dp.clone();
+    no_ln.critic_layer_norm = false;
+    bench_update(c, "default_pixel_no_critic_ln", &no_ln, PIXELS, 256);
     let ds = AgentConfig::preset(Preset::Default, false);
     bench_update(c, "default_state", &ds, STATE, 64);
 }

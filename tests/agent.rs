@@ -151,8 +151,13 @@ fn check_routing(cfg: &AgentConfig, obs: ObsSpec) {
         assert_eq!(cfg.target_rate(n), rate, "{n}: target_rate");
         if a[0].numel() > 0 {
             let expected = &a[1] + (&a[0] - &a[1]) * rate;
+            // Within one rounding of the largest value (LayerNorm weights sit near 1).
             let err = (&b[1] - &expected).abs().max().double_value(&[]);
-            assert!(err < 1e-7, "{n}: target off by {err}");
+            let scale = a[1].abs().max().double_value(&[]).max(1.0);
+            assert!(
+                err <= f32::EPSILON as f64 * scale,
+                "{n}: target off by {err}"
+            );
         }
         assert!(same(&b[1], &a[1].lerp(&a[0], rate)), "{n}: not the lerp");
         if a[0].numel() > 0 {
@@ -164,7 +169,10 @@ fn check_routing(cfg: &AgentConfig, obs: ObsSpec) {
 #[test]
 fn gradient_routing_pixels_shared_encoder() {
     threads();
-    check_routing(&small_pixel_cfg(), px(9, 20, 20));
+    let mut c = small_pixel_cfg();
+    check_routing(&c, px(9, 20, 20));
+    c.critic_layer_norm = false;
+    check_routing(&c, px(9, 20, 20));
 }
 
 #[test]
@@ -210,8 +218,11 @@ fn gradient_routing_pixels_actor_trunk() {
 #[test]
 fn gradient_routing_pixels_critic_layer_norm() {
     threads();
+    // The default preset has it for pixels, not for state.
+    assert!(AgentConfig::preset(Preset::Default, true).critic_layer_norm);
+    assert!(!AgentConfig::preset(Preset::Default, false).critic_layer_norm);
+    assert!(!AgentConfig::preset(Preset::Paper, true).critic_layer_norm);
     let mut c = small_pixel_cfg();
-    c.critic_layer_norm = true;
     check_routing(&c, px(9, 20, 20));
     // One LayerNorm per hidden layer of each critic head, none elsewhere.
     let agent = Agent::new(&c, px(9, 20, 20), 1, Device::Cpu, 0).unwrap();
@@ -246,6 +257,7 @@ fn gradient_routing_pixels_separate_encoders_batch_norm() {
     let mut c = small_pixel_cfg();
     c.separate_encoders = true;
     c.batch_norm = true;
+    c.critic_layer_norm = false;
     c.twin_critics = false;
     check_routing(&c, px(9, 20, 20));
 }
@@ -402,6 +414,26 @@ fn layer_norm(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
     let mean = x.mean_dim(-1, true, Kind::Float);
     let var = (x - &mean).square().mean_dim(-1, true, Kind::Float);
     (x - mean) / (var + 1e-5).sqrt() * w + b
+}
+
+/// Hidden layer `i` of critic head `q1` by hand: linear, the LayerNorm where the config has
+/// one, ReLU.
+fn q1_hidden(q: &impl Fn(&str) -> Tensor, x: &Tensor, i: usize, ln: bool) -> Tensor {
+    let h = dense(
+        x,
+        &q(&format!("q1.fc{i}.weight")),
+        &q(&format!("q1.fc{i}.bias")),
+    );
+    let h = if ln {
+        layer_norm(
+            &h,
+            &q(&format!("q1.fc{i}.ln.weight")),
+            &q(&format!("q1.fc{i}.ln.bias")),
+        )
+    } else {
+        h
+    };
+    h.relu()
 }
 
 fn td_target_by_hand_with(critic_ln: bool) {
@@ -1081,6 +1113,8 @@ fn v1_fixture_cfgs() -> Vec<(&'static str, AgentConfig)> {
     d.trunk_dim = 8;
     d.conv_filters = 4;
     d.actor_trunk = true;
+    // Format 1 has no LayerNorm in the critic heads.
+    d.critic_layer_norm = false;
     d.precision = Precision::Fp32;
     let mut p = AgentConfig::preset(Preset::Paper, true);
     p.hidden = vec![16, 16];
@@ -1226,8 +1260,8 @@ fn pixel_q_by_hand_flattens_conv_features_hwc() {
             assert_eq!(c.critic_action_layer, 0);
             let a = Tensor::from_slice(&b.action).view([3, 2]);
             let h = Tensor::cat(&[f, a], 1);
-            let h = dense(&h, &q("q1.fc0.weight"), &q("q1.fc0.bias")).relu();
-            let h = dense(&h, &q("q1.fc1.weight"), &q("q1.fc1.bias")).relu();
+            let h = q1_hidden(&q, &h, 0, c.critic_layer_norm);
+            let h = q1_hidden(&q, &h, 1, c.critic_layer_norm);
             let out = dense(&h, &q("q1.out.weight"), &q("q1.out.bias")).view([-1]);
             Vec::<f32>::try_from(&out).unwrap()
         };
@@ -1288,8 +1322,8 @@ fn bf16_critic_head_computes_in_fp32() {
     let f = Tensor::from_slice(&feats).view([n as i64, c.trunk_dim as i64]);
     let a = Tensor::from_slice(&b.action).view([n as i64, 2]);
     let h = Tensor::cat(&[f, a], 1);
-    let h = dense(&h, &q("q1.fc0.weight"), &q("q1.fc0.bias")).relu();
-    let h = dense(&h, &q("q1.fc1.weight"), &q("q1.fc1.bias")).relu();
+    let h = q1_hidden(&q, &h, 0, c.critic_layer_norm);
+    let h = q1_hidden(&q, &h, 1, c.critic_layer_norm);
     let want_t = dense(&h, &q("q1.out.weight"), &q("q1.out.bias")).view([-1]);
     let want: Vec<f32> = Vec::try_from(&want_t).unwrap();
     let rounded: Vec<f32> =

@@ -412,6 +412,28 @@ fn smoke_pixels_egl_then_resume() {
     assert_eq!(st["step"], 2400);
 }
 
+/// A pixel run directory from before the critic's LayerNorm existed (no `critic_layer_norm` in
+/// its config.toml, no LayerNorm weights in its checkpoint) resumes as it ran: the missing key
+/// reads as off, whatever the default preset has.
+#[test]
+fn a_pixel_run_without_critic_layer_norm_in_its_config_resumes_as_it_ran() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    smoke(&dir, &["--set", "agent.critic_layer_norm=false"]);
+    let p = dir.join("config.toml");
+    let cfg = std::fs::read_to_string(&p).unwrap();
+    assert!(cfg.contains("critic_layer_norm = false"), "{cfg}");
+    let older: String = cfg
+        .lines()
+        .filter(|l| !l.starts_with("critic_layer_norm"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&p, older).unwrap();
+    let o = run(&["train", "--resume", d, "--steps", "2400", "--quiet"]);
+    assert_exit(&o, 0, &["done: 2400 env steps"]);
+}
+
 #[test]
 fn smoke_pixels_osmesa() {
     let tmp = tempfile::tempdir().unwrap();

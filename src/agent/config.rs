@@ -161,7 +161,9 @@ pub struct AgentConfig {
     pub batch_norm: bool,
     /// LayerNorm after each hidden linear layer of the critic heads, before the ReLU, in fp32
     /// (RLPD's critic). The actor and the encoder are unchanged. Not combinable with
-    /// `batch_norm`.
+    /// `batch_norm`. Missing from a config file = off, so run directories written before this
+    /// option existed read back (and resume) as they ran.
+    #[serde(default)]
     pub critic_layer_norm: bool,
     /// Separate encoders for actor and critic (paper), each trained by its own loss, instead of
     /// one shared encoder trained by the critic with the actor reading detached features.
@@ -278,7 +280,8 @@ impl AgentConfig {
     ///
     /// `default` (tuned for fast CPU learning of cartpole swing-up): shared encoder with a
     /// 50-d LayerNorm+tanh trunk, 200-200 MLPs (400-300 for state), action at the critic input
-    /// for pixels (after the first layer for state), pixels in [-0.5, 0.5], n-step 3, random
+    /// for pixels (after the first layer for state), LayerNorm after each hidden layer of the
+    /// critic heads for pixels (none for state), pixels in [-0.5, 0.5], n-step 3, random
     /// shift for pixels (pad 4), the pre-tanh penalty 1e-3 (it keeps the actor off the action
     /// bounds, see [`AgentConfig::actor_pre_tanh_l2`]), twin critics, target smoothing following
     /// the exploration std (clip 0.3), Gaussian exploration 1.0 -> 0.1 over 50k steps, tau 0.01,
@@ -380,7 +383,7 @@ impl AgentConfig {
             channels_last: true,
             final_layer_init: 0.0,
             batch_norm: false,
-            critic_layer_norm: false,
+            critic_layer_norm: pixels,
             separate_encoders: false,
             twin_critics: true,
             augment: pixels,

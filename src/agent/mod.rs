@@ -1121,6 +1121,9 @@ mod tests {
         // ...except the pre-tanh penalty, which is off when missing (older run directories).
         assert_eq!(partial.actor_pre_tanh_l2, 0.0);
         assert_eq!(AgentConfig::default().actor_pre_tanh_l2, 1e-3);
+        // ...and the critic's LayerNorm, the same way.
+        assert!(!partial.critic_layer_norm);
+        assert!(AgentConfig::default().critic_layer_norm);
         let o = paper
             .with_overrides(&serde_json::json!({"n_step": 3, "augment": true}))
             .unwrap();
