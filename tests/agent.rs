@@ -248,7 +248,10 @@ fn gradient_routing_pixels_critic_layer_norm() {
     let e = Agent::new(&c, px(9, 20, 20), 1, Device::Cpu, 0)
         .err()
         .unwrap();
-    assert!(e.to_string().contains("critic_layer_norm"), "{e}");
+    assert!(
+        e.to_string().contains("set agent.critic_layer_norm=false"),
+        "{e}"
+    );
 }
 
 #[test]

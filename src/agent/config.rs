@@ -518,7 +518,9 @@ impl AgentConfig {
         }
         if self.critic_layer_norm && self.batch_norm {
             return bad(
-                "critic_layer_norm and batch_norm do not combine: pick one normalisation for the critic"
+                "critic_layer_norm and batch_norm do not combine: pick one normalisation for the \
+                 critic (the default preset has critic_layer_norm = true from pixels: set \
+                 agent.critic_layer_norm=false for batch norm)"
                     .into(),
             );
         }
