@@ -419,19 +419,22 @@ fn layer_norm(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
     (x - mean) / (var + 1e-5).sqrt() * w + b
 }
 
-/// Hidden layer `i` of critic head `q1` by hand: linear, the LayerNorm where the config has
-/// one, ReLU.
-fn q1_hidden(q: &impl Fn(&str) -> Tensor, x: &Tensor, i: usize, ln: bool) -> Tensor {
-    let h = dense(
-        x,
-        &q(&format!("q1.fc{i}.weight")),
-        &q(&format!("q1.fc{i}.bias")),
-    );
+/// Hidden layer `i` of critic head `head` ("q1." or "q2.") by hand: linear, the LayerNorm
+/// where the config has one, ReLU.
+fn critic_hidden(
+    q: &impl Fn(&str) -> Tensor,
+    head: &str,
+    x: &Tensor,
+    i: usize,
+    ln: bool,
+) -> Tensor {
+    let p = format!("{head}fc{i}");
+    let h = dense(x, &q(&format!("{p}.weight")), &q(&format!("{p}.bias")));
     let h = if ln {
         layer_norm(
             &h,
-            &q(&format!("q1.fc{i}.ln.weight")),
-            &q(&format!("q1.fc{i}.ln.bias")),
+            &q(&format!("{p}.ln.weight")),
+            &q(&format!("{p}.ln.bias")),
         )
     } else {
         h
@@ -475,36 +478,20 @@ fn td_target_by_hand_with(critic_ln: bool) {
             .iter()
             .all(|(n, _)| !n.contains(".ln."))
     );
-    let norm = |h: Tensor, p: &str, i: usize| {
-        if critic_ln {
-            let (w, b) = (
-                q(&format!("{p}fc{i}.ln.weight")),
-                q(&format!("{p}fc{i}.ln.bias")),
-            );
-            // The updates above moved the LayerNorm's own parameters off their init.
+    // The updates above moved the LayerNorms' own parameters off their init.
+    if critic_ln {
+        for name in ["q1.fc0", "q1.fc1", "q2.fc0", "q2.fc1"] {
+            let w = q(&format!("{name}.ln.weight"));
             assert!(
                 !same(&w, &Tensor::ones_like(&w)),
-                "{p}fc{i}.ln.weight at init"
+                "{name}.ln.weight at init"
             );
-            layer_norm(&h, &w, &b)
-        } else {
-            h
         }
-    };
+    }
     let head = |p: &str| {
-        let h = dense(
-            &s2,
-            &q(&format!("{p}fc0.weight")),
-            &q(&format!("{p}fc0.bias")),
-        );
-        let h = norm(h, p, 0).relu();
+        let h = critic_hidden(&q, p, &s2, 0, critic_ln);
         let h = Tensor::cat(&[&h, &mu], 1); // action joins after the first layer
-        let h = dense(
-            &h,
-            &q(&format!("{p}fc1.weight")),
-            &q(&format!("{p}fc1.bias")),
-        );
-        let h = norm(h, p, 1).relu();
+        let h = critic_hidden(&q, p, &h, 1, critic_ln);
         dense(
             &h,
             &q(&format!("{p}out.weight")),
@@ -1263,8 +1250,8 @@ fn pixel_q_by_hand_flattens_conv_features_hwc() {
             assert_eq!(c.critic_action_layer, 0);
             let a = Tensor::from_slice(&b.action).view([3, 2]);
             let h = Tensor::cat(&[f, a], 1);
-            let h = q1_hidden(&q, &h, 0, c.critic_layer_norm);
-            let h = q1_hidden(&q, &h, 1, c.critic_layer_norm);
+            let h = critic_hidden(&q, "q1.", &h, 0, c.critic_layer_norm);
+            let h = critic_hidden(&q, "q1.", &h, 1, c.critic_layer_norm);
             let out = dense(&h, &q("q1.out.weight"), &q("q1.out.bias")).view([-1]);
             Vec::<f32>::try_from(&out).unwrap()
         };
@@ -1325,8 +1312,8 @@ fn bf16_critic_head_computes_in_fp32() {
     let f = Tensor::from_slice(&feats).view([n as i64, c.trunk_dim as i64]);
     let a = Tensor::from_slice(&b.action).view([n as i64, 2]);
     let h = Tensor::cat(&[f, a], 1);
-    let h = q1_hidden(&q, &h, 0, c.critic_layer_norm);
-    let h = q1_hidden(&q, &h, 1, c.critic_layer_norm);
+    let h = critic_hidden(&q, "q1.", &h, 0, c.critic_layer_norm);
+    let h = critic_hidden(&q, "q1.", &h, 1, c.critic_layer_norm);
     let want_t = dense(&h, &q("q1.out.weight"), &q("q1.out.bias")).view([-1]);
     let want: Vec<f32> = Vec::try_from(&want_t).unwrap();
     let rounded: Vec<f32> =
