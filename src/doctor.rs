@@ -163,6 +163,7 @@ pub fn report() -> (String, bool) {
         }
         Err(e) => {
             let _ = writeln!(out, "MUJOCO_GL: {e}");
+            ok = false;
         }
     }
     (out, ok)

@@ -143,24 +143,11 @@ pub fn write_trace(opts: &TraceOptions) -> Result<usize, TraceError> {
         quality: opts.quality,
     };
     let mut env = Env::new(cfg)?;
-    std::fs::create_dir_all(&opts.out).map_err(|err| TraceError::Io {
-        path: opts.out.clone(),
-        err,
-    })?;
-    // A trace's files are all of one run: frames of an earlier trace into the same folder go.
-    let old_frames = std::fs::read_dir(&opts.out)
-        .map_err(|err| TraceError::Io {
-            path: opts.out.clone(),
-            err,
-        })?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("frame_") && n.ends_with(".rgb"))
-        });
-    for p in old_frames {
-        std::fs::remove_file(&p).map_err(|err| TraceError::Io { path: p, err })?;
+    if opts.out.exists() && !opts.out.is_dir() {
+        return Err(TraceError::Bad(format!(
+            "--out {} is a file, not a directory",
+            opts.out.display()
+        )));
     }
     let steps = opts.steps.min(env.episode_agent_steps());
     let frame_steps: Vec<usize> = opts
@@ -194,6 +181,26 @@ pub fn write_trace(opts: &TraceOptions) -> Result<usize, TraceError> {
             EnvError::BadConfig(m) => TraceError::Bad(format!("--qpos/--qvel: {m}")),
             other => TraceError::Env(other),
         })?;
+    }
+    std::fs::create_dir_all(&opts.out).map_err(|err| TraceError::Io {
+        path: opts.out.clone(),
+        err,
+    })?;
+    // A trace's files are all of one run: frames of an earlier trace into the same folder go,
+    // once the start state is known to be good.
+    let old_frames = std::fs::read_dir(&opts.out)
+        .map_err(|err| TraceError::Io {
+            path: opts.out.clone(),
+            err,
+        })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("frame_") && n.ends_with(".rgb"))
+        });
+    for p in old_frames {
+        std::fs::remove_file(&p).map_err(|err| TraceError::Io { path: p, err })?;
     }
     let mut obs = Vec::new();
     let frame = |env: &mut Env, step: usize| -> Result<(), TraceError> {

@@ -702,6 +702,20 @@ fn bad_inputs_exit_2_with_a_message() {
             "agent.conv_kernel=40",
             "conv layer 2 would get a 13x13 input",
         ),
+        ("threads=100000", "threads must be at most 1024"),
+        ("device=tpu", "unknown device \"tpu\""),
+        (
+            "eval_episodes=1000000",
+            "eval_episodes must be at most 100000",
+        ),
+        (
+            "agent.hidden=[2000000,8]",
+            "a layer width of 2000000 is above the most this agent builds",
+        ),
+        (
+            "agent.hidden=[500000,500000]",
+            "GB with their gradients, Adam moments and target copies, more than the",
+        ),
     ] {
         let o = run(&[
             "train",
@@ -762,7 +776,7 @@ fn bad_inputs_exit_2_with_a_message() {
         "--config",
         bad_toml.to_str().unwrap(),
     ]);
-    assert_exit(&o, 2, &["bad.toml"]);
+    assert_exit(&o, 2, &["bad.toml", "agent.tau: invalid type"]);
     let o = run(&["train", "cartpole_swingup", "--gl", "vulkan"]);
     assert_exit(&o, 2, &["vulkan"]);
     let o = run(&[
@@ -981,11 +995,49 @@ fn resumes_that_cannot_go_on_leave_the_run_as_it_was() {
         assert!(tree(&dir) == before, "files changed under another's lock");
     }
 
+    // A new run forced over this one but refused once its parts are built (a replay that
+    // cannot fit, an n-step past the episode): the old run is left whole, `--force` or not.
+    for set in ["agent.replay_capacity=100000000000", "agent.n_step=1000"] {
+        let o = run(&[
+            "train",
+            "cartpole_swingup",
+            "--obs",
+            "state",
+            "--smoke",
+            "--out",
+            d,
+            "--force",
+            "--set",
+            set,
+        ]);
+        assert_exit(&o, 2, &[]);
+        assert!(
+            tree(&dir) == before,
+            "a refused --force run changed the old run"
+        );
+    }
+
     // Extended by --steps, the run ends there, and a plain --resume knows it.
     let o = run(&["train", "--resume", d, "--steps", "1600", "--quiet"]);
     assert_exit(&o, 0, &["done: 1600 env steps"]);
     let o = run(&["train", "--resume", d]);
     assert_exit(&o, 0, &["is complete at 1600 env steps"]);
+
+    // Stopped mid-episode, the checkpoint holds the env's state. One whose state does not fit
+    // the task is refused as corrupt before anything in the directory changes: no metrics row
+    // past the checkpoint dropped, no TensorBoard file added.
+    let ck = dir.join("checkpoints/latest/trainer.json");
+    let mut st: serde_json::Value = serde_json::from_slice(&std::fs::read(&ck).unwrap()).unwrap();
+    assert_eq!(st["env"]["needs_reset"], serde_json::json!(false), "{st}");
+    st["env"]["qpos"] = serde_json::json!([0.0]);
+    std::fs::write(&ck, serde_json::to_vec(&st).unwrap()).unwrap();
+    let mut csv = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    csv.push_str("eval,1800,,,,,,,1.000,0.000,1.000,1.000,9.0\n");
+    std::fs::write(dir.join("metrics.csv"), &csv).unwrap();
+    let before = tree(&dir);
+    let o = run(&["train", "--resume", d, "--steps", "2000"]);
+    assert_exit(&o, 2, &["corrupt checkpoint", "trainer.json: env"]);
+    assert!(tree(&dir) == before, "a refused resume changed the run");
 }
 
 /// A run saved without its replay (`save_replay = false`) resumes with an empty one, says so,
@@ -1075,6 +1127,7 @@ fn record_and_tasks_and_doctor() {
     }
     let o = run(&["record", "cartpole_swingup", "--size", "0"]);
     assert_exit(&o, 2, &["--size"]);
+    let policy_dir = run_dir.to_str().unwrap();
     let o = run(&["doctor"]);
     let auto = if ddpg_pixels::hw::cpu_has_fast_bf16() {
         "precision auto on cpu = bf16"
@@ -1092,6 +1145,27 @@ fn record_and_tasks_and_doctor() {
             "llvmpipe",
         ],
     );
+    // A MUJOCO_GL that no command would run under is a failed check.
+    let o = bin()
+        .env("MUJOCO_GL", "vulkan")
+        .arg("doctor")
+        .output()
+        .unwrap();
+    assert_exit(&o, 1, &["MUJOCO_GL='vulkan' is not a GL back end"]);
+    // Episodes past what an evaluation or recording runs, and a recording whose frames would
+    // not fit in memory, are refused before anything runs.
+    let o = run(&["eval", policy_dir, "--episodes", "1000000000000"]);
+    assert_exit(&o, 2, &["--episodes must be in 1..=100000"]);
+    let o = run(&["record", "cartpole_swingup", "--episodes", "1000000"]);
+    assert_exit(&o, 2, &["--episodes must be in 1..=100000"]);
+    let file = tmp.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    for cmd in ["record", "trace"] {
+        let o = run(&[cmd, "cartpole_swingup", "--out", file.to_str().unwrap()]);
+        assert_exit(&o, 2, &["is a file, not a directory"]);
+    }
+    let o = run(&["compare", policy_dir, "--out", file.to_str().unwrap()]);
+    assert_exit(&o, 2, &["is a file, not a directory"]);
 }
 
 #[test]
@@ -1439,6 +1513,21 @@ fn trace_writes_the_states_the_env_goes_through() {
         out2.to_str().unwrap(),
     ]);
     assert_exit(&o, 2, &["--qpos/--qvel: NaN is not a finite number"]);
+
+    // A trace refused for its start state leaves the earlier trace in that folder whole.
+    let kept = tree(&out);
+    for bad in ["0,0,0", "0.1,inf"] {
+        let o = run(&[
+            "trace",
+            "cartpole_swingup",
+            "--qpos",
+            bad,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_exit(&o, 2, &["--qpos/--qvel"]);
+        assert!(tree(&out) == kept, "a refused trace changed the folder");
+    }
 
     // A new trace into the first one's folder leaves none of its frames behind.
     assert!(out.join("frame_0030.rgb").is_file());

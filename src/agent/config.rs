@@ -267,6 +267,10 @@ impl std::str::FromStr for Preset {
     }
 }
 
+/// The widest layer (`hidden`, `trunk_dim`) the agent builds: far past what fits in memory
+/// at two layers, and low enough that a layer's element count cannot overflow.
+pub const MAX_WIDTH: usize = 1 << 20;
+
 impl AgentConfig {
     /// A named preset for pixels (`pixels = true`) or state.
     ///
@@ -496,6 +500,17 @@ impl AgentConfig {
         }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad("hidden must be a non-empty list of positive widths".into());
+        }
+        if let Some(w) = self
+            .hidden
+            .iter()
+            .chain([&self.trunk_dim])
+            .find(|&&w| w > MAX_WIDTH)
+        {
+            return bad(format!(
+                "a layer width of {w} is above the most this agent builds, {MAX_WIDTH} (hidden, \
+                 trunk_dim)"
+            ));
         }
         if self.critic_action_layer > self.hidden.len() - 1 {
             return bad(format!(

@@ -171,17 +171,57 @@ impl Group {
     }
 }
 
+/// Bytes per network parameter, counted generously: the fp32 value, its gradient, Adam's two
+/// moments, a target copy and the bf16 copies of the products.
+const BYTES_PER_PARAM: u64 = 24;
+
+/// Refuses networks of `numel` parameters that would not fit in `available` bytes of memory
+/// (`None`: not known, not checked).
+fn check_memory(numel: i64, available: Option<u64>) -> Result<(), AgentError> {
+    let need = numel.max(0) as u64 * BYTES_PER_PARAM;
+    match available {
+        Some(avail) if need > avail => Err(AgentError::Config(format!(
+            "the networks have {numel} parameters, about {:.2} GB with their gradients, Adam \
+             moments and target copies, more than the {:.2} GB of memory available; use a \
+             smaller agent.hidden (or agent.trunk_dim)",
+            need as f64 / 1e9,
+            avail as f64 / 1e9
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// Parses `auto`, `cpu`, `cuda` or `cuda:N`. `auto` is CUDA when available, else CPU;
 /// asking for CUDA where there is none is an error.
 pub fn parse_device(s: &str) -> Result<Device, AgentError> {
+    match device_name(s)? {
+        DeviceName::Auto => Ok(Device::cuda_if_available()),
+        DeviceName::Cpu => Ok(Device::Cpu),
+        DeviceName::Cuda(i) => check_device(Device::Cuda(i)),
+    }
+}
+
+/// A device as named in a config, before the machine is asked whether it has it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DeviceName {
+    /// CUDA device 0 where there is one, else the CPU.
+    Auto,
+    /// The CPU.
+    Cpu,
+    /// CUDA device N.
+    Cuda(usize),
+}
+
+/// Reads a device name (`auto`, `cpu`, `cuda`, `gpu` or `cuda:N`, any case) without asking
+/// the machine, so that a config written for another machine can be checked here.
+pub fn device_name(s: &str) -> Result<DeviceName, AgentError> {
     let s = s.trim().to_ascii_lowercase();
-    let cuda = |i: usize| check_device(Device::Cuda(i));
     match s.as_str() {
-        "auto" => Ok(Device::cuda_if_available()),
-        "cpu" => Ok(Device::Cpu),
-        "cuda" | "gpu" => cuda(0),
+        "auto" => Ok(DeviceName::Auto),
+        "cpu" => Ok(DeviceName::Cpu),
+        "cuda" | "gpu" => Ok(DeviceName::Cuda(0)),
         _ => match s.strip_prefix("cuda:").map(str::parse::<usize>) {
-            Some(Ok(i)) => cuda(i),
+            Some(Ok(i)) => Ok(DeviceName::Cuda(i)),
             _ => Err(AgentError::Device(format!(
                 "unknown device {s:?}; use auto, cpu, cuda or cuda:N"
             ))),
@@ -294,35 +334,24 @@ impl Agent {
         };
         let a = action_dim as i64;
 
+        // Every network is declared first, and its size checked against the memory, before
+        // anything is allocated; the groups are then built in a fixed order (the order the
+        // seeded initialisation draws in).
         let mut be = Builder::default();
         let encoder = Encoder::build(cfg, &obs, &mut be, ck);
         encoder.check().map_err(AgentError::Config)?;
         let feat = encoder.out_dim();
-        let enc = Group::new(be.build(&mut rng, device), cfg.critic_lr, cfg, 0.0);
 
         let mut bc = Builder::default();
         // Heads read the conv features directly when the encoder has no trunk (pixels only).
         let wide = obs.is_pixels() && encoder.conv_dim() == feat && cfg.trunk_dim == 0;
         let critic = Critic::build(cfg, feat, a, wide, &mut bc, ck);
-        let critic_g = Group::new(
-            bc.build(&mut rng, device),
-            cfg.critic_lr,
-            cfg,
-            cfg.critic_weight_decay,
-        );
 
-        let actor_enc = if cfg.separate_encoders {
+        let mut b_actor_enc = cfg.separate_encoders.then(|| {
             let mut b = Builder::default();
             let _ = Encoder::build(cfg, &obs, &mut b, ck);
-            Some(Group::new(
-                b.build(&mut rng, device),
-                cfg.actor_lr,
-                cfg,
-                0.0,
-            ))
-        } else {
-            None
-        };
+            b
+        });
 
         // The DrQ-v2 actor (own trunk over the conv features) only exists where the encoder
         // has a trunk: pixels with trunk_dim > 0.
@@ -334,6 +363,22 @@ impl Agent {
         } else {
             Mlp::actor(cfg, feat, a, None, wide, &mut ba, ck)
         };
+        let numel =
+            be.numel() + bc.numel() + ba.numel() + b_actor_enc.as_ref().map_or(0, Builder::numel);
+        if device == Device::Cpu {
+            check_memory(numel, crate::hw::mem_available())?;
+        }
+
+        let enc = Group::new(be.build(&mut rng, device), cfg.critic_lr, cfg, 0.0);
+        let critic_g = Group::new(
+            bc.build(&mut rng, device),
+            cfg.critic_lr,
+            cfg,
+            cfg.critic_weight_decay,
+        );
+        let actor_enc = b_actor_enc
+            .take()
+            .map(|b| Group::new(b.build(&mut rng, device), cfg.actor_lr, cfg, 0.0));
         let actor_g = Group::new(ba.build(&mut rng, device), cfg.actor_lr, cfg, 0.0);
 
         Ok(Agent {
@@ -1047,6 +1092,36 @@ mod tests {
             let e = parse_device("cuda").unwrap_err().to_string();
             assert!(e.contains("cuda:0 requested"), "{e}");
         }
+        // Names read without asking the machine (a config for a GPU node, checked elsewhere).
+        assert_eq!(device_name(" Auto").unwrap(), DeviceName::Auto);
+        assert_eq!(device_name("gpu").unwrap(), DeviceName::Cuda(0));
+        assert_eq!(device_name("cuda:7").unwrap(), DeviceName::Cuda(7));
+        assert!(device_name("cuda:-1").is_err() && device_name("tpu").is_err());
+    }
+
+    /// Networks too large for the memory are refused by their size, before allocation; an
+    /// unknown amount of memory is not checked.
+    #[test]
+    fn networks_larger_than_the_memory_are_refused() {
+        let e = check_memory(1_000_000, Some(23_999_999))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("1000000 parameters, about 0.02 GB"), "{e}");
+        check_memory(1_000_000, Some(24_000_000)).unwrap();
+        check_memory(i64::MAX / 64, None).unwrap();
+        let cfg = AgentConfig {
+            hidden: vec![200_000, 200_000],
+            ..AgentConfig::preset(config::Preset::Default, false)
+        };
+        let obs = ObsSpec::State { dim: 5 };
+        let e = Agent::new(&cfg, obs, 1, Device::Cpu, 0)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("more than the") && e.contains("agent.hidden"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -46,6 +46,11 @@ pub struct Builder {
 }
 
 impl Builder {
+    /// Elements declared so far, parameters and buffers.
+    pub fn numel(&self) -> i64 {
+        self.p_len + self.b_len
+    }
+
     /// Declares a trainable parameter; returns its index.
     pub fn param(&mut self, name: &str, shape: &[i64], init: Init) -> usize {
         let e = Entry {

@@ -7,7 +7,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use super::plot::{Curve, learning_curves};
-use super::{EvalRow, read_eval_rows, stats};
+use super::{EvalRow, read_eval_rows_counted, stats};
 use crate::train::Summary;
 use crate::train::config::TrainConfig;
 
@@ -76,8 +76,14 @@ impl Comparison {
         let tasks: BTreeSet<String> = runs.iter().map(|(_, c)| c.env.task.clone()).collect();
         let mut groups: BTreeMap<String, Group> = BTreeMap::new();
         for (run, cfg) in runs {
-            let rows = read_eval_rows(&run)
+            let (rows, unread) = read_eval_rows_counted(&run)
                 .map_err(|e| CompareError::Input(format!("{}: no metrics ({e})", run.display())))?;
+            if unread > 0 {
+                eprintln!(
+                    "warning: {}: {unread} line(s) do not read as metrics rows and are left out",
+                    run.join("metrics.jsonl").display()
+                );
+            }
             let summary: Option<Summary> = std::fs::read(run.join("summary.json"))
                 .ok()
                 .and_then(|b| serde_json::from_slice(&b).ok());
@@ -395,6 +401,12 @@ pub fn write_report(
     out: &Path,
 ) -> Result<Report, CompareError> {
     let md = cmp.markdown(at, anchors);
+    if out.exists() && !out.is_dir() {
+        return Err(CompareError::Input(format!(
+            "--out {} is a file, not a directory",
+            out.display()
+        )));
+    }
     std::fs::create_dir_all(out).map_err(|e| {
         CompareError::Output(format!(
             "cannot create the --out folder {}: {e}",
@@ -775,10 +787,23 @@ fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
             return Err(bad(&format!("negative {}", header[cf].trim())));
         }
         let r = number(cr, header[cr].trim())?;
-        if let Some(a) = f.get(ca) {
-            let task = ct
-                .and_then(|c| f.get(c))
-                .map(|t| registry_name(t.trim()).to_string());
+        {
+            let a = f
+                .get(ca)
+                .ok_or_else(|| bad(&format!("no {}", header[ca].trim())))?;
+            let task = match ct {
+                Some(c) => {
+                    let t = f.get(c).ok_or_else(|| bad("no task"))?;
+                    let t = registry_name(t.trim());
+                    if !crate::env::task::task_names().contains(&t) {
+                        return Err(bad(&format!(
+                            "task '{t}' is not a task of this program (`ddpg-pixels tasks` lists them)"
+                        )));
+                    }
+                    Some(t.to_string())
+                }
+                None => None,
+            };
             // A saved group of several tasks is labelled "TASK: setting"; the task is its own
             // column, so the name is the setting.
             let a = a.trim();
@@ -932,6 +957,26 @@ mod tests {
             let e = read_anchors(&csv).unwrap_err().to_string();
             assert!(e.contains("line 3") && e.contains(what), "{row}: {e}");
         }
+        // The columns in another order: a row without its agent, or naming a task this
+        // program does not have, is an error too.
+        let head = "frame,episode_reward,agent,task\n";
+        for (row, what) in [
+            ("2000,500", "no agent"),
+            ("2000,500,x", "no task"),
+            (
+                "2000,500,x,cartpole_swingdown",
+                "task 'cartpole_swingdown' is not a task",
+            ),
+        ] {
+            std::fs::write(&csv, format!("{head}1000,4,x,cartpole_swingup\n{row}\n")).unwrap();
+            let e = read_anchors(&csv).unwrap_err().to_string();
+            assert!(e.contains("line 3") && e.contains(what), "{row}: {e}");
+        }
+        std::fs::write(&csv, format!("{head}1000,4,x,cup_catch\n")).unwrap();
+        assert_eq!(
+            read_anchors(&csv).unwrap()[0].task.as_deref(),
+            Some("ball_in_cup_catch")
+        );
         assert_eq!(
             [step_label(100_000), step_label(1500), step_label(300)],
             ["100k", "1500", "300"]
@@ -1066,7 +1111,7 @@ mod tests {
             runs: names
                 .iter()
                 .map(|&i| {
-                    let rows = read_eval_rows(&runs[i]).unwrap();
+                    let rows = crate::report::read_eval_rows(&runs[i]).unwrap();
                     (i as u64, runs[i].clone(), rows, None)
                 })
                 .collect(),

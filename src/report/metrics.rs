@@ -185,20 +185,34 @@ impl MetricsWriter {
 
 /// The evaluation rows of a run directory's metrics.jsonl, in order.
 pub fn read_eval_rows(dir: &Path) -> io::Result<Vec<EvalRow>> {
+    read_eval_rows_counted(dir).map(|(rows, _)| rows)
+}
+
+/// [`read_eval_rows`], and how many non-empty lines did not read as a metrics row (a line
+/// torn by a killed process, or a damaged file), left out.
+pub fn read_eval_rows_counted(dir: &Path) -> io::Result<(Vec<EvalRow>, usize)> {
     let f = File::open(dir.join("metrics.jsonl"))?;
     let mut rows = Vec::new();
+    let mut unread = 0;
     for line in BufReader::new(f).lines() {
         let line = line?;
+        if line.trim().is_empty() {
+            continue;
+        }
         let Ok(v) = serde_json::from_str::<serde_json::Value>(&line) else {
+            unread += 1;
             continue;
         };
-        if v.get("kind").and_then(|k| k.as_str()) == Some("eval") {
-            if let Ok(r) = serde_json::from_value::<EvalRow>(v) {
-                rows.push(r);
-            }
+        match v.get("kind").and_then(|k| k.as_str()) {
+            Some("eval") => match serde_json::from_value::<EvalRow>(v) {
+                Ok(r) => rows.push(r),
+                Err(_) => unread += 1,
+            },
+            Some(_) => {}
+            None => unread += 1,
         }
     }
-    Ok(rows)
+    Ok((rows, unread))
 }
 
 /// Drop metrics rows past `step` (a resume continues from its checkpoint's step, so rows
@@ -227,4 +241,40 @@ pub fn truncate_after(dir: &Path, step: u64) -> io::Result<()> {
         std::fs::rename(&tmp, &path)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Evaluation rows read back in order; train rows are skipped, and lines that are not
+    /// metrics rows (a torn last line, damage) are counted, not taken as rows.
+    #[test]
+    fn eval_rows_read_back_and_unreadable_lines_are_counted() {
+        let dir = tempfile::tempdir().unwrap();
+        let eval = |step: u64, mean: f64| {
+            format!(
+                r#"{{"kind":"eval","step":{step},"mean":{mean},"std":0.0,"min":0.0,"max":1.0,"episodes":1,"wall":1.0}}"#
+            )
+        };
+        let train = r#"{"kind":"train","step":1000,"episode":0}"#;
+        let text = [
+            eval(1000, 5.0),
+            train.into(),
+            String::new(),
+            eval(2000, 6.0),
+            "not json".into(),
+            r#"{"step":3000}"#.into(),
+            r#"{"kind":"eval","step":"x"}"#.into(),
+            r#"{"kind":"eval","step":4000,"me"#.into(),
+        ]
+        .join("\n");
+        std::fs::write(dir.path().join("metrics.jsonl"), text).unwrap();
+        let (rows, unread) = read_eval_rows_counted(dir.path()).unwrap();
+        let got: Vec<(u64, f64)> = rows.iter().map(|r| (r.step, r.mean)).collect();
+        assert_eq!(got, [(1000, 5.0), (2000, 6.0)]);
+        assert_eq!(unread, 4);
+        assert_eq!(read_eval_rows(dir.path()).unwrap().len(), 2);
+        assert!(read_eval_rows(&dir.path().join("none")).is_err());
+    }
 }

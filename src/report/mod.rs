@@ -8,4 +8,4 @@ pub mod stats;
 pub mod tboard;
 pub mod video;
 
-pub use metrics::{EvalRow, MetricsWriter, TrainRow, read_eval_rows};
+pub use metrics::{EvalRow, MetricsWriter, TrainRow, read_eval_rows, read_eval_rows_counted};

@@ -21,6 +21,32 @@ pub struct Video {
     pub frames: Vec<Vec<u8>>,
 }
 
+/// Bytes the frames of a video of `frames` RGB frames of `width` x `height` hold in memory
+/// (a video is kept whole until it is written).
+pub fn bytes_for(frames: usize, width: usize, height: usize) -> u64 {
+    frames as u64 * width as u64 * height as u64 * 3
+}
+
+/// Refuses a video of `frames` frames at `side` x `side` whose frames would not fit in
+/// `available` bytes (`None`: not known, not checked); `what` names the setting to lower.
+pub fn check_memory(
+    frames: usize,
+    side: usize,
+    available: Option<u64>,
+    what: &str,
+) -> Result<(), String> {
+    let need = bytes_for(frames, side, side);
+    match available {
+        Some(avail) if need > avail => Err(format!(
+            "a video of {frames} frames at {side}x{side} holds {:.2} GB in memory, more than \
+             the {:.2} GB available; use a smaller {what}",
+            need as f64 / 1e9,
+            avail as f64 / 1e9
+        )),
+        _ => Ok(()),
+    }
+}
+
 impl Video {
     /// An empty video.
     pub fn new(width: u32, height: u32, frame_ms: u32) -> Video {
@@ -125,4 +151,23 @@ pub fn ffmpeg_available() -> bool {
         .stderr(Stdio::null())
         .status()
         .is_ok_and(|s| s.success())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A video is refused where its frames, all held until it is written, would not fit.
+    #[test]
+    fn videos_larger_than_the_memory_are_refused() {
+        assert_eq!(bytes_for(1001, 64, 64), 1001 * 64 * 64 * 3);
+        let need = bytes_for(1001, 4096, 4096);
+        let e = check_memory(1001, 4096, Some(need - 1), "--size").unwrap_err();
+        assert!(
+            e.contains("1001 frames at 4096x4096 holds 50.38 GB") && e.ends_with("smaller --size"),
+            "{e}"
+        );
+        check_memory(1001, 4096, Some(need), "--size").unwrap();
+        check_memory(1001, 4096, None, "--size").unwrap();
+    }
 }

@@ -56,6 +56,10 @@ fn one() -> u64 {
     1
 }
 
+/// The most libtorch threads a run asks for, more than any one machine has cores: libtorch
+/// aborts the process where it cannot start the threads it is asked for.
+pub const MAX_THREADS: usize = 1024;
+
 impl TrainConfig {
     /// A preset for a task and observation mode.
     pub fn preset(preset: Preset, task: &str, obs: ObsMode) -> TrainConfig {
@@ -143,6 +147,18 @@ impl TrainConfig {
         if self.eval_episodes == 0 || self.eval_every == 0 {
             return Err("eval_every and eval_episodes must be at least 1".into());
         }
+        if self.eval_episodes > super::MAX_EPISODES {
+            return Err(format!(
+                "eval_episodes must be at most {}",
+                super::MAX_EPISODES
+            ));
+        }
+        crate::agent::device_name(&self.device).map_err(|e| e.to_string())?;
+        if self.threads > MAX_THREADS {
+            return Err(format!(
+                "threads must be at most {MAX_THREADS} (0 = as many as the cores left free)"
+            ));
+        }
         if self.video_size == 0 || self.video_size > crate::render::MAX_RENDER_SIZE {
             return Err(format!(
                 "video_size must be in 1..={}",
@@ -169,9 +185,17 @@ impl TrainConfig {
 
     /// From a TOML table; unknown keys and wrong types are errors naming the key.
     pub fn from_toml(t: toml::Table) -> Result<TrainConfig, String> {
-        toml::Value::Table(t)
-            .try_into()
-            .map_err(|e: toml::de::Error| e.message().to_string())
+        serde_path_to_error::deserialize(toml::Value::Table(t)).map_err(
+            |e: serde_path_to_error::Error<toml::de::Error>| {
+                let key = e.path().to_string();
+                let why = e.into_inner().message().to_string();
+                if key == "." {
+                    why
+                } else {
+                    format!("{key}: {why}")
+                }
+            },
+        )
     }
 
     /// Deep-merge a config file's table onto this config.
@@ -374,6 +398,31 @@ mod tests {
         let saved = std::fs::read_to_string(run.path.join("config.toml")).unwrap();
         assert!(saved.contains("[meta]"), "{saved}");
         assert_eq!(c.merge_file(&saved).unwrap(), m);
+        // A value of the wrong type names its key, at the top level and in a table.
+        for (text, key) in [
+            ("seed = \"x\"\n", "seed: "),
+            ("[agent]\nbatch_size = \"x\"\n", "agent.batch_size: "),
+        ] {
+            let e = c.merge_file(text).unwrap_err();
+            assert!(e.starts_with(key) && e.contains("invalid type"), "{e}");
+        }
+        // Settings past what a machine can start are refused: threads, evaluation episodes,
+        // a device name no machine has.
+        for (key, value, what) in [
+            ("threads", "100000", "threads must be at most"),
+            ("eval_episodes", "1000000", "eval_episodes must be at most"),
+            ("device", "\"tpu\"", "unknown device"),
+        ] {
+            let e = c
+                .merge_file(&format!("{key} = {value}\n"))
+                .unwrap()
+                .validate()
+                .unwrap_err();
+            assert!(e.contains(what), "{key}: {e}");
+        }
+        let mut ok = c.clone();
+        (ok.threads, ok.eval_episodes, ok.device) = (1024, 100_000, "cuda:3".into());
+        ok.validate().unwrap();
         // A TOML error names its line.
         let e = c
             .merge_file("steps = 7\n[agent]\ntau = = 0.5\n")

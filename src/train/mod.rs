@@ -28,6 +28,9 @@ use crate::report::{EvalRow, MetricsWriter, TrainRow, metrics};
 pub use config::TrainConfig;
 pub use rundir::{Checkpoint, EpisodeLosses, LoopState, Meta, RunDir, Timers};
 
+/// The most episodes one evaluation or recording runs (`--episodes`, `eval_episodes`).
+pub const MAX_EPISODES: usize = 100_000;
+
 /// Errors of a training run. [`TrainError::Input`] is the user's to fix (exit code 2).
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -236,6 +239,73 @@ fn frame_of<'a>(env: &'a Env, obs: &'a Obs) -> ObsRef<'a> {
     }
 }
 
+/// What a run is built from, apart from its directory: made and checked before anything is
+/// written there.
+struct Parts {
+    env: Env,
+    agent: Agent,
+    replay: ReplayBuffer,
+    batch: Batch,
+    rng: ReplayRng,
+    share: Option<crate::hw::CoreShare>,
+}
+
+impl Parts {
+    /// The env, agent and replay buffer of `cfg`, with the checks that need them (device,
+    /// n-step against the episode, memory), and `rng` as the replay RNG.
+    fn build(cfg: &TrainConfig, quiet: bool, rng: ReplayRng) -> Result<Parts, TrainError> {
+        if cfg.threads > 0 {
+            tch::set_num_threads(cfg.threads as i32);
+        }
+        let device = parse_device(&cfg.device).map_err(|e| TrainError::Input(e.to_string()))?;
+        let env = Env::new(cfg.env.clone())?;
+        if cfg.agent.n_step > env.episode_agent_steps() {
+            return Err(TrainError::Input(format!(
+                "agent.n_step {} is longer than an episode ({} agent steps at action repeat {})",
+                cfg.agent.n_step,
+                env.episode_agent_steps(),
+                cfg.env.action_repeat
+            )));
+        }
+        let spec = env.observation_spec();
+        let action_dim = env.action_spec().dim;
+        let agent = Agent::new(&cfg.agent, spec, action_dim, device, cfg.seed)?;
+        let rcfg = replay_config(&cfg.env, spec, action_dim, &cfg.agent);
+        let need = ReplayBuffer::bytes_needed(&rcfg);
+        if !quiet {
+            eprintln!(
+                "replay: capacity {} transitions, {:.2} GB allocated up front",
+                rcfg.capacity,
+                need as f64 / 1e9
+            );
+        }
+        let replay =
+            ReplayBuffer::new(rcfg.clone()).map_err(|e| TrainError::Input(e.to_string()))?;
+        // An evaluation video is held whole in memory beside the (full) replay buffer.
+        crate::report::video::check_memory(
+            env.episode_agent_steps() + 1,
+            cfg.video_size,
+            crate::hw::mem_available().map(|a| a.saturating_sub(need)),
+            "video_size",
+        )
+        .map_err(TrainError::Input)?;
+        let batch = Batch::new(&rcfg, cfg.agent.batch_size);
+        let share = if cfg.threads == 0 && device == tch::Device::Cpu {
+            crate::hw::CoreShare::new(tch::get_num_threads().max(1) as usize)
+        } else {
+            None
+        };
+        Ok(Parts {
+            env,
+            agent,
+            replay,
+            batch,
+            rng,
+            share,
+        })
+    }
+}
+
 /// A training run in progress.
 pub struct Trainer {
     cfg: TrainConfig,
@@ -261,7 +331,9 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// Start a new run.
+    /// Start a new run. Everything is built and checked before the directory is touched, so
+    /// that a run refused (bad settings, not enough memory) leaves an existing one as it was,
+    /// `--force` or not.
     pub fn new(cfg: TrainConfig, opts: &RunOptions) -> Result<Trainer, TrainError> {
         cfg.validate().map_err(TrainError::Input)?;
         let path = opts
@@ -269,10 +341,15 @@ impl Trainer {
             .clone()
             .unwrap_or_else(|| RunDir::default_path(&cfg));
         let existed = path.exists();
-        let dir = RunDir::create(&path, opts.force)?;
-        let made = dir
-            .write_config(&cfg, &Meta::now(&opts.command))
-            .and_then(|_| Self::build(cfg, dir, opts.quiet, LoopState::default()))
+        let dir = RunDir::claim(&path, opts.force)?;
+        let st = LoopState::default();
+        let rng = ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F5A_3B1E);
+        let made = Parts::build(&cfg, opts.quiet, rng)
+            .and_then(|parts| {
+                dir.clear()?;
+                dir.write_config(&cfg, &Meta::now(&opts.command))?;
+                Self::assemble(cfg, dir, opts.quiet, st, parts)
+            })
             .and_then(|mut t| t.start_episode().map(|_| t));
         if made.is_err() && !existed {
             // Nothing was trained: leave no half-made run directory behind.
@@ -359,93 +436,81 @@ impl Trainer {
                 ck.display()
             )));
         }
-        let mut t = Self::build(cfg, dir, quiet, st)?;
-        t.agent
+        let corrupt = |what: String| {
+            TrainError::Input(format!("corrupt checkpoint {}: {what}", ck.display()))
+        };
+        let rng = if st.replay_rng.is_empty() {
+            ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F5A_3B1E)
+        } else {
+            hex_rng(&st.replay_rng).ok_or_else(|| {
+                corrupt("trainer.json: replay_rng is not a replay RNG state".into())
+            })?
+        };
+        // Load and check everything before the directory is written to: a checkpoint that does
+        // not load leaves the run's files as they were.
+        let mut parts = Parts::build(&cfg, quiet, rng)?;
+        parts
+            .agent
             .load(&ck.join("agent.ckpt"))
-            .map_err(|e| TrainError::Input(format!("corrupt checkpoint {}: {e}", ck.display())))?;
+            .map_err(|e| corrupt(e.to_string()))?;
         if replay_file.is_file() {
-            let (replay, rng) = ReplayBuffer::load_with_rng(&replay_file).map_err(|e| {
-                TrainError::Input(format!("corrupt checkpoint {}: {e}", ck.display()))
-            })?;
-            if replay.config() != t.replay.config() {
+            let (replay, rng) =
+                ReplayBuffer::load_with_rng(&replay_file).map_err(|e| corrupt(e.to_string()))?;
+            if replay.config() != parts.replay.config() {
                 return Err(TrainError::Input(format!(
                     "{}: the replay buffer does not match the run's config",
                     ck.display()
                 )));
             }
-            t.replay = replay;
+            parts.replay = replay;
             if let Some(rng) = rng {
-                t.rng = rng;
+                parts.rng = rng;
             }
         } else {
             eprintln!(
                 "note: the checkpoint has no replay buffer (save_replay = false); resuming with an empty one"
             );
         }
-        // Everything loaded and checked: only now drop the metrics rows past the checkpoint.
-        metrics::truncate_after(&t.dir.path, t.st.step)
-            .and_then(|()| t.metrics.reopen(&t.dir.path))
-            .map_err(|e| TrainError::io(&t.dir.path, e))?;
-        match t.st.env.clone() {
-            Some(snap) if !snap.needs_reset && !t.replay.is_empty() => {
-                t.env.restore(&snap)?;
-                t.obs = t.current_obs()?;
+        let restored = match st.env.clone() {
+            Some(snap) if !snap.needs_reset && !parts.replay.is_empty() => {
+                parts
+                    .env
+                    .restore(&snap)
+                    .map_err(|e| corrupt(format!("trainer.json: env: {e}")))?;
+                Some(current_observation(&parts.env, cfg.env.obs))
             }
-            _ => t.start_episode()?,
+            _ => None,
+        };
+        // Everything loaded and checked: only now drop the metrics rows past the checkpoint.
+        metrics::truncate_after(&dir.path, st.step).map_err(|e| TrainError::io(&dir.path, e))?;
+        let mut t = Self::assemble(cfg, dir, quiet, st, parts)?;
+        match restored {
+            Some(obs) => t.obs = obs,
+            None => t.start_episode()?,
         }
         Ok(t)
     }
 
-    fn build(
+    /// A trainer of the run in `dir` from its built parts: opens the metrics files (and a
+    /// TensorBoard events file), the first write to the directory.
+    fn assemble(
         cfg: TrainConfig,
         dir: RunDir,
         quiet: bool,
         mut st: LoopState,
+        parts: Parts,
     ) -> Result<Trainer, TrainError> {
         st.steps = Some(cfg.steps);
-        if cfg.threads > 0 {
-            tch::set_num_threads(cfg.threads as i32);
-        }
-        let device = parse_device(&cfg.device).map_err(|e| TrainError::Input(e.to_string()))?;
-        let env = Env::new(cfg.env.clone())?;
-        if cfg.agent.n_step > env.episode_agent_steps() {
-            return Err(TrainError::Input(format!(
-                "agent.n_step {} is longer than an episode ({} agent steps at action repeat {})",
-                cfg.agent.n_step,
-                env.episode_agent_steps(),
-                cfg.env.action_repeat
-            )));
-        }
-        let spec = env.observation_spec();
-        let action_dim = env.action_spec().dim;
-        let agent = Agent::new(&cfg.agent, spec, action_dim, device, cfg.seed)?;
-        let rcfg = replay_config(&cfg.env, spec, action_dim, &cfg.agent);
-        let need = ReplayBuffer::bytes_needed(&rcfg);
-        if !quiet {
-            eprintln!(
-                "replay: capacity {} transitions, {:.2} GB allocated up front",
-                rcfg.capacity,
-                need as f64 / 1e9
-            );
-        }
-        let replay =
-            ReplayBuffer::new(rcfg.clone()).map_err(|e| TrainError::Input(e.to_string()))?;
-        let batch = Batch::new(&rcfg, cfg.agent.batch_size);
-        let rng = if st.replay_rng.is_empty() {
-            ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F5A_3B1E)
-        } else {
-            hex_rng(&st.replay_rng)
-                .ok_or_else(|| TrainError::Input("corrupt checkpoint: replay_rng".into()))?
-        };
         let metrics = MetricsWriter::open(&dir.path)
             .map_err(|e| TrainError::io(&dir.path.join("metrics.csv"), e))?;
-        let stop = Arc::new(AtomicBool::new(false));
-        let obs = Obs::State(Vec::new());
-        let share = if cfg.threads == 0 && device == tch::Device::Cpu {
-            crate::hw::CoreShare::new(tch::get_num_threads().max(1) as usize)
-        } else {
-            None
-        };
+        let Parts {
+            env,
+            agent,
+            replay,
+            batch,
+            rng,
+            share,
+        } = parts;
         Ok(Trainer {
             cfg,
             dir,
@@ -456,10 +521,10 @@ impl Trainer {
             batch,
             rng,
             st,
-            obs,
+            obs: Obs::State(Vec::new()),
             metrics,
             quiet,
-            stop,
+            stop: Arc::new(AtomicBool::new(false)),
             ep_start: (Instant::now(), 0),
             process_start: Instant::now(),
             share,

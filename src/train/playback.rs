@@ -10,7 +10,9 @@ use crate::render::GlChoice;
 use crate::report::EvalRow;
 use crate::report::video::Video;
 use crate::train::rundir::{Checkpoint, read_config_file};
-use crate::train::{TrainConfig, TrainError, eval_seeds, held_out_seeds, run_episodes, stats_row};
+use crate::train::{
+    MAX_EPISODES, TrainConfig, TrainError, eval_seeds, held_out_seeds, run_episodes, stats_row,
+};
 
 /// The run directory and checkpoint file of a `RUN_DIR|CHECKPOINT` argument: a run
 /// directory's `which` checkpoint (or its latest when it has no `which`), or a checkpoint
@@ -143,12 +145,24 @@ pub fn evaluate(
     seed: Option<u64>,
     video: bool,
 ) -> Result<Evaluation, TrainError> {
-    if episodes == 0 {
-        return Err(TrainError::Input("--episodes must be at least 1".into()));
+    if episodes == 0 || episodes > MAX_EPISODES {
+        return Err(TrainError::Input(format!(
+            "--episodes must be in 1..={MAX_EPISODES}"
+        )));
     }
     let (run, ck) = locate_checkpoint(arg, which)?;
     let cfg = read_config_file(&run.join("config.toml"))?;
     let mut env = Env::new(cfg.env.clone())?;
+    if video {
+        let frames = env.episode_agent_steps() + 1;
+        crate::report::video::check_memory(
+            frames,
+            cfg.video_size,
+            crate::hw::mem_available(),
+            "video_size in the run's config.toml",
+        )
+        .map_err(TrainError::Input)?;
+    }
     let mut agent = load_agent(&run, &ck, &cfg, &env)?;
     let videos = run.join("videos");
     if video {
@@ -211,10 +225,20 @@ pub struct Recording {
 /// Records `o.episodes` episodes of a policy (or of random actions) to
 /// `OUT/TASK_{policy|random}_epK.gif`, calling `done` after each.
 pub fn record(o: &RecordOptions, mut done: impl FnMut(&Recording)) -> Result<(), TrainError> {
-    if o.episodes == 0 || o.size == 0 || o.size > crate::render::MAX_RENDER_SIZE {
+    if o.episodes == 0
+        || o.episodes > MAX_EPISODES
+        || o.size == 0
+        || o.size > crate::render::MAX_RENDER_SIZE
+    {
         return Err(TrainError::Input(format!(
-            "--episodes must be >= 1 and --size in 1..={}",
+            "--episodes must be in 1..={MAX_EPISODES} and --size in 1..={}",
             crate::render::MAX_RENDER_SIZE
+        )));
+    }
+    if o.out.exists() && !o.out.is_dir() {
+        return Err(TrainError::Input(format!(
+            "--out {} is a file, not a directory",
+            o.out.display()
         )));
     }
     let task = o.task.as_str();
@@ -259,6 +283,13 @@ pub fn record(o: &RecordOptions, mut done: impl FnMut(&Recording)) -> Result<(),
             (env, Some(agent))
         }
     };
+    crate::report::video::check_memory(
+        env.episode_agent_steps() + 1,
+        o.size,
+        crate::hw::mem_available(),
+        "--size",
+    )
+    .map_err(TrainError::Input)?;
     std::fs::create_dir_all(&o.out).map_err(|e| TrainError::io(&o.out, e))?;
     let render_failed = |e: crate::render::RenderError| TrainError::Env(e.into());
     let mut viewer = env.open_viewer(o.size, gl).map_err(render_failed)?;

@@ -185,10 +185,17 @@ impl RunDir {
         }
     }
 
-    /// Create a new run directory, locked. An existing non-empty directory is an error unless
-    /// `force` (then only the files this program writes are replaced, once its lock is taken).
+    /// Create a new run directory, locked: [`RunDir::claim`], then [`RunDir::clear`].
     pub fn create(path: &Path, force: bool) -> Result<RunDir, TrainError> {
-        let mut held = None;
+        let dir = RunDir::claim(path, force)?;
+        dir.clear()?;
+        Ok(dir)
+    }
+
+    /// Take `path` for a new run: create it if it is missing, and take its lock. An existing
+    /// non-empty directory is an error unless `force`; its files stay as they are until
+    /// [`RunDir::clear`].
+    pub fn claim(path: &Path, force: bool) -> Result<RunDir, TrainError> {
         if path.exists() && !path.is_dir() {
             return Err(TrainError::Input(format!(
                 "--out {} is a file, not a directory",
@@ -207,33 +214,41 @@ impl RunDir {
                     path.display()
                 )));
             }
-            if !empty {
-                held = Some(lock(path)?);
-                for sub in ["checkpoints", "videos", "plots", "tb"] {
-                    let _ = std::fs::remove_dir_all(path.join(sub));
-                }
-                for f in [
-                    "metrics.csv",
-                    "metrics.jsonl",
-                    "summary.json",
-                    "config.toml",
-                ] {
-                    let _ = std::fs::remove_file(path.join(f));
-                }
+        } else {
+            std::fs::create_dir_all(path).map_err(|e| TrainError::io(path, e))?;
+        }
+        Ok(RunDir {
+            path: path.to_path_buf(),
+            _lock: Some(lock(path)?),
+        })
+    }
+
+    /// Remove the files this program writes into a run directory (an earlier run's, where
+    /// [`RunDir::claim`] was forced over one) and make the subdirectories of a new run.
+    pub fn clear(&self) -> Result<(), TrainError> {
+        let path = &self.path;
+        for sub in ["checkpoints", "videos", "plots", "tb"] {
+            let p = path.join(sub);
+            if p.exists() {
+                std::fs::remove_dir_all(&p).map_err(|e| TrainError::io(&p, e))?;
+            }
+        }
+        for f in [
+            "metrics.csv",
+            "metrics.jsonl",
+            "summary.json",
+            "config.toml",
+        ] {
+            let p = path.join(f);
+            if p.exists() {
+                std::fs::remove_file(&p).map_err(|e| TrainError::io(&p, e))?;
             }
         }
         for sub in ["checkpoints", "videos", "plots"] {
             std::fs::create_dir_all(path.join(sub))
                 .map_err(|e| TrainError::io(&path.join(sub), e))?;
         }
-        let held = match held {
-            Some(f) => f,
-            None => lock(path)?,
-        };
-        Ok(RunDir {
-            path: path.to_path_buf(),
-            _lock: Some(held),
-        })
+        Ok(())
     }
 
     /// Open an existing run directory for resume, locked.
