@@ -65,7 +65,7 @@ use toml::Value;
 
 use crate::cli::CliError;
 use crate::env::{ObsMode, make_task, task_names};
-use crate::train::config::Preset;
+use crate::train::config::{MAX_THREADS, Preset};
 use crate::train::rundir::read_config_file;
 use crate::train::{RunDir, TrainConfig};
 
@@ -290,8 +290,8 @@ pub fn run(args: &SweepArgs) -> Result<(), SweepError> {
     let base = path.parent().unwrap_or_else(|| Path::new(""));
     let mut spec = parse_spec(&text, base).map_err(|e| e.context(&label))?;
     if let Some(t) = args.threads {
-        if t == 0 {
-            return Err(input("--threads must be at least 1"));
+        if t == 0 || t > MAX_THREADS {
+            return Err(input(format!("--threads must be in 1..={MAX_THREADS}")));
         }
         spec.threads = Some(t);
     }
@@ -470,7 +470,12 @@ pub fn parse_spec(text: &str, base_dir: &Path) -> Result<SweepSpec, SweepError> 
     };
     let steps = positive(&t, "steps")?;
     let threads = positive(&t, "threads")?
-        .map(|n| usize::try_from(n).map_err(|_| input(format!("'threads' is too large: {n}"))))
+        .map(|n| {
+            usize::try_from(n)
+                .ok()
+                .filter(|&n| n <= MAX_THREADS)
+                .ok_or_else(|| input(format!("'threads' must be at most {MAX_THREADS}, not {n}")))
+        })
         .transpose()?;
     let out = match t.get("out") {
         Some(Value::String(s)) if !s.is_empty() => base_dir.join(s),

@@ -167,6 +167,28 @@ fn bad_specs_exit_2_and_slurm_script_is_an_array() {
     let o = run(&["sweep", &spec, "--list"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("seeds"), "{}", text(&o));
+    // Settings a run would refuse only once built are refused for the whole sweep, naming
+    // the run, before any starts; no run directory is made.
+    for (axes, what) in [
+        (
+            r#""agent.n_step" = [3, 1000]"#,
+            "agent.n_step 1000 is longer than an episode",
+        ),
+        (r#"device = ["cpu", "tpu"]"#, "unknown device \"tpu\""),
+    ] {
+        let spec = write_spec(tmp.path(), 1000, "[1]", axes);
+        let o = run(&["sweep", &spec, "--dry-run"]);
+        assert_eq!(o.status.code(), Some(2), "{axes}: {}", text(&o));
+        assert!(
+            text(&o).contains("cartpole_balance from state with") && text(&o).contains(what),
+            "{axes}: {}",
+            text(&o)
+        );
+        assert!(
+            !tmp.path().join("runs").exists(),
+            "{axes}: a run directory was made"
+        );
+    }
 
     let spec = write_spec(
         tmp.path(),

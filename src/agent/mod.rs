@@ -171,6 +171,28 @@ impl Group {
     }
 }
 
+/// Every conv layer's input must hold the kernel (libtorch refuses otherwise): checks that
+/// the conv stack of `cfg` fits an image of `height` x `width`.
+pub fn check_conv_stack(cfg: &AgentConfig, height: usize, width: usize) -> Result<(), AgentError> {
+    let k = cfg.conv_kernel as i64;
+    let mut inputs = vec![(height as i64, width as i64)];
+    inputs.extend(networks::conv_sizes(cfg, height, width));
+    inputs.pop();
+    match inputs
+        .iter()
+        .enumerate()
+        .find(|(_, (h, w))| *h < k || *w < k)
+    {
+        Some((i, (h, w))) => Err(AgentError::Config(format!(
+            "image {height}x{width} is too small for the conv stack (kernel {k}, strides {:?}): \
+             conv layer {} would get a {h}x{w} input",
+            cfg.conv_strides,
+            i + 1
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// Bytes per network parameter, counted generously: the fp32 value, its gradient, Adam's two
 /// moments, a target copy and the bf16 copies of the products.
 const BYTES_PER_PARAM: u64 = 24;
@@ -306,23 +328,7 @@ impl Agent {
             ));
         }
         if let ObsSpec::Pixels { height, width, .. } = obs {
-            // Every conv layer's input must hold the kernel (libtorch refuses otherwise).
-            let k = cfg.conv_kernel as i64;
-            let mut inputs = vec![(height as i64, width as i64)];
-            inputs.extend(networks::conv_sizes(cfg, height, width));
-            inputs.pop();
-            if let Some((i, (h, w))) = inputs
-                .iter()
-                .enumerate()
-                .find(|(_, (h, w))| *h < k || *w < k)
-            {
-                return Err(AgentError::Config(format!(
-                    "image {height}x{width} is too small for the conv stack (kernel {k}, strides \
-                     {:?}): conv layer {} would get a {h}x{w} input",
-                    cfg.conv_strides,
-                    i + 1
-                )));
-            }
+            check_conv_stack(cfg, height, width)?;
         }
         check_device(device)?;
         let mut rng = AgentRng::new(seed);

@@ -175,7 +175,25 @@ impl TrainConfig {
             return Err("updates_per_step must be at least 1 (0 would never train)".into());
         }
         self.env.validate().map_err(|e| e.to_string())?;
-        self.agent.validate().map_err(|e| e.to_string())
+        self.agent.validate().map_err(|e| e.to_string())?;
+        // What the env and agent would refuse once built, checked from the config alone (a
+        // sweep checks its every run this way before any starts).
+        let task = crate::env::make_task(&self.env.task).map_err(|e| e.to_string())?;
+        let episode = task
+            .episode_physics_steps()
+            .div_ceil(self.env.action_repeat);
+        if self.agent.n_step > episode {
+            return Err(format!(
+                "agent.n_step {} is longer than an episode ({episode} agent steps at action \
+                 repeat {})",
+                self.agent.n_step, self.env.action_repeat
+            ));
+        }
+        if self.env.obs == crate::env::ObsMode::Pixels {
+            crate::agent::check_conv_stack(&self.agent, self.env.image_size, self.env.image_size)
+                .map_err(|e| e.to_string())?;
+        }
+        Ok(())
     }
 
     /// As a TOML table.

@@ -251,22 +251,16 @@ struct Parts {
 }
 
 impl Parts {
-    /// The env, agent and replay buffer of `cfg`, with the checks that need them (device,
-    /// n-step against the episode, memory), and `rng` as the replay RNG.
+    /// The env, agent and replay buffer of `cfg`, with the checks that need them (the device
+    /// there, memory), and `rng` as the replay RNG.
     fn build(cfg: &TrainConfig, quiet: bool, rng: ReplayRng) -> Result<Parts, TrainError> {
+        // A resumed run's config.toml may have been edited since.
+        cfg.validate().map_err(TrainError::Input)?;
         if cfg.threads > 0 {
             tch::set_num_threads(cfg.threads as i32);
         }
         let device = parse_device(&cfg.device).map_err(|e| TrainError::Input(e.to_string()))?;
         let env = Env::new(cfg.env.clone())?;
-        if cfg.agent.n_step > env.episode_agent_steps() {
-            return Err(TrainError::Input(format!(
-                "agent.n_step {} is longer than an episode ({} agent steps at action repeat {})",
-                cfg.agent.n_step,
-                env.episode_agent_steps(),
-                cfg.env.action_repeat
-            )));
-        }
         let spec = env.observation_spec();
         let action_dim = env.action_spec().dim;
         let agent = Agent::new(&cfg.agent, spec, action_dim, device, cfg.seed)?;
