@@ -66,7 +66,7 @@ fn main() -> ExitCode {
                 Ok(())
             } else {
                 Err(cli::CliError::Runtime(
-                    "doctor found missing pieces (see above)".into(),
+                    "doctor found a problem: a missing piece or a bad setting (see above)".into(),
                 ))
             }
         }

@@ -714,7 +714,7 @@ fn bad_inputs_exit_2_with_a_message() {
         ),
         (
             "agent.hidden=[500000,500000]",
-            "GB with their gradients, Adam moments and target copies, more than the",
+            "the networks have 750085687673 parameters, about",
         ),
     ] {
         let o = run(&[
@@ -995,22 +995,33 @@ fn resumes_that_cannot_go_on_leave_the_run_as_it_was() {
         assert!(tree(&dir) == before, "files changed under another's lock");
     }
 
-    // A new run forced over this one but refused once its parts are built (a replay that
-    // cannot fit, an n-step past the episode): the old run is left whole, `--force` or not.
-    for set in ["agent.replay_capacity=100000000000", "agent.n_step=1000"] {
+    // A new run forced over this one but refused once its parts are built (a replay or
+    // networks that cannot fit in memory): the old run is left whole, `--force` or not.
+    for (set, what) in [
+        (
+            "agent.replay_capacity=100000000000",
+            "use a capacity of at most",
+        ),
+        (
+            "agent.hidden=[500000,500000]",
+            "with their gradients, Adam moments and target copies, more than the",
+        ),
+    ] {
         let o = run(&[
             "train",
             "cartpole_swingup",
             "--obs",
             "state",
             "--smoke",
+            "--device",
+            "cpu",
             "--out",
             d,
             "--force",
             "--set",
             set,
         ]);
-        assert_exit(&o, 2, &[]);
+        assert_exit(&o, 2, &[what]);
         assert!(
             tree(&dir) == before,
             "a refused --force run changed the old run"

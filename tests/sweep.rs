@@ -168,7 +168,8 @@ fn bad_specs_exit_2_and_slurm_script_is_an_array() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("seeds"), "{}", text(&o));
     // Settings a run would refuse only once built are refused for the whole sweep, naming
-    // the run, before any starts; no run directory is made.
+    // the run, before any starts: the sweep's first run is a good one, and no run directory
+    // is made.
     for (axes, what) in [
         (
             r#""agent.n_step" = [3, 1000]"#,
@@ -177,7 +178,7 @@ fn bad_specs_exit_2_and_slurm_script_is_an_array() {
         (r#"device = ["cpu", "tpu"]"#, "unknown device \"tpu\""),
     ] {
         let spec = write_spec(tmp.path(), 1000, "[1]", axes);
-        let o = run(&["sweep", &spec, "--dry-run"]);
+        let o = run(&["sweep", &spec, "--jobs", "1"]);
         assert_eq!(o.status.code(), Some(2), "{axes}: {}", text(&o));
         assert!(
             text(&o).contains("cartpole_balance from state with") && text(&o).contains(what),

@@ -267,7 +267,7 @@ impl std::str::FromStr for Preset {
     }
 }
 
-/// The widest layer (`hidden`, `trunk_dim`) the agent builds: far past what fits in memory
+/// The widest layer (`hidden`, `trunk_dim`, `conv_filters`) the agent builds: far past what fits in memory
 /// at two layers, and low enough that a layer's element count cannot overflow.
 pub const MAX_WIDTH: usize = 1 << 20;
 
@@ -504,12 +504,12 @@ impl AgentConfig {
         if let Some(w) = self
             .hidden
             .iter()
-            .chain([&self.trunk_dim])
+            .chain([&self.trunk_dim, &self.conv_filters])
             .find(|&&w| w > MAX_WIDTH)
         {
             return bad(format!(
                 "a layer width of {w} is above the most this agent builds, {MAX_WIDTH} (hidden, \
-                 trunk_dim)"
+                 trunk_dim, conv_filters)"
             ));
         }
         if self.critic_action_layer > self.hidden.len() - 1 {

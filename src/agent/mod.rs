@@ -193,20 +193,35 @@ pub fn check_conv_stack(cfg: &AgentConfig, height: usize, width: usize) -> Resul
     }
 }
 
-/// Bytes per network parameter, counted generously: the fp32 value, its gradient, Adam's two
-/// moments, a target copy and the bf16 copies of the products.
-const BYTES_PER_PARAM: u64 = 24;
+/// Bytes of host memory per network parameter, counted generously, on the CPU: the fp32
+/// value, its gradient, Adam's two moments, a target copy and the bf16 copies of the
+/// products.
+pub const BYTES_PER_PARAM: u64 = 24;
 
-/// Refuses networks of `numel` parameters that would not fit in `available` bytes of memory
-/// (`None`: not known, not checked).
-fn check_memory(numel: i64, available: Option<u64>) -> Result<(), AgentError> {
-    let need = numel.max(0) as u64 * BYTES_PER_PARAM;
+/// Bytes of host memory per parameter where the networks live on a GPU: their initial values
+/// are made in host memory and copied over.
+const HOST_BYTES_PER_PARAM_STAGED: u64 = 8;
+
+/// Refuses networks of `numel` parameters on `device` whose host memory would not fit in
+/// `available` bytes (`None`: not known, not checked).
+pub fn check_memory(numel: i64, device: Device, available: Option<u64>) -> Result<(), AgentError> {
+    let per = if device == Device::Cpu {
+        BYTES_PER_PARAM
+    } else {
+        HOST_BYTES_PER_PARAM_STAGED
+    };
+    let need = (numel.max(0) as u64).saturating_mul(per);
     match available {
         Some(avail) if need > avail => Err(AgentError::Config(format!(
-            "the networks have {numel} parameters, about {:.2} GB with their gradients, Adam \
-             moments and target copies, more than the {:.2} GB of memory available; use a \
-             smaller agent.hidden (or agent.trunk_dim)",
+            "the networks have {numel} parameters, about {:.2} GB of memory {}, more than the \
+             {:.2} GB available; use a smaller agent.hidden (or agent.trunk_dim, \
+             agent.conv_filters)",
             need as f64 / 1e9,
+            if device == Device::Cpu {
+                "with their gradients, Adam moments and target copies"
+            } else {
+                "to make their initial values in"
+            },
             avail as f64 / 1e9
         ))),
         _ => Ok(()),
@@ -313,6 +328,14 @@ fn host_tensor_u8(data: &[u8], shape: &[i64], device: Device) -> Tensor {
 }
 
 impl Agent {
+    /// Parameters and buffers of all its networks (online copies).
+    pub fn numel(&self) -> i64 {
+        [&self.enc, &self.critic_g, &self.actor_g]
+            .into_iter()
+            .chain(self.actor_enc.as_ref())
+            .fold(0i64, |n, g| n.saturating_add(g.online.numel()))
+    }
+
     /// Builds the networks (weights from `seed`), their targets and optimisers on `device`.
     pub fn new(
         cfg: &AgentConfig,
@@ -369,11 +392,11 @@ impl Agent {
         } else {
             Mlp::actor(cfg, feat, a, None, wide, &mut ba, ck)
         };
-        let numel =
-            be.numel() + bc.numel() + ba.numel() + b_actor_enc.as_ref().map_or(0, Builder::numel);
-        if device == Device::Cpu {
-            check_memory(numel, crate::hw::mem_available())?;
-        }
+        let numel = [&be, &bc, &ba]
+            .into_iter()
+            .chain(b_actor_enc.as_ref())
+            .fold(0i64, |n, b| n.saturating_add(b.numel()));
+        check_memory(numel, device, crate::hw::mem_available())?;
 
         let enc = Group::new(be.build(&mut rng, device), cfg.critic_lr, cfg, 0.0);
         let critic_g = Group::new(
@@ -1106,28 +1129,42 @@ mod tests {
     }
 
     /// Networks too large for the memory are refused by their size, before allocation; an
-    /// unknown amount of memory is not checked.
+    /// unknown amount of memory is not checked. Off the CPU, the host memory checked is that
+    /// of the initial values alone.
     #[test]
     fn networks_larger_than_the_memory_are_refused() {
-        let e = check_memory(1_000_000, Some(23_999_999))
+        let e = check_memory(1_000_000, Device::Cpu, Some(23_999_999))
             .unwrap_err()
             .to_string();
         assert!(e.contains("1000000 parameters, about 0.02 GB"), "{e}");
-        check_memory(1_000_000, Some(24_000_000)).unwrap();
-        check_memory(i64::MAX / 64, None).unwrap();
+        check_memory(1_000_000, Device::Cpu, Some(24_000_000)).unwrap();
+        check_memory(1_000_000, Device::Cuda(0), Some(8_000_000)).unwrap();
+        let e = check_memory(1_000_000, Device::Cuda(0), Some(7_999_999))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("about 0.01 GB of memory to make their initial values in"),
+            "{e}"
+        );
+        check_memory(i64::MAX, Device::Cpu, None).unwrap();
+        assert!(check_memory(i64::MAX, Device::Cpu, Some(u64::MAX - 1)).is_err());
+        // Through Agent::new, where this machine says how much memory it has and that is less
+        // than the 2.9 TB these networks would take.
         let cfg = AgentConfig {
             hidden: vec![200_000, 200_000],
             ..AgentConfig::preset(config::Preset::Default, false)
         };
-        let obs = ObsSpec::State { dim: 5 };
-        let e = Agent::new(&cfg, obs, 1, Device::Cpu, 0)
-            .err()
-            .unwrap()
-            .to_string();
-        assert!(
-            e.contains("more than the") && e.contains("agent.hidden"),
-            "{e}"
-        );
+        if crate::hw::mem_available().is_some_and(|a| a < 2_000_000_000_000) {
+            let obs = ObsSpec::State { dim: 5 };
+            let e = Agent::new(&cfg, obs, 1, Device::Cpu, 0)
+                .err()
+                .unwrap()
+                .to_string();
+            assert!(
+                e.contains("more than the") && e.contains("agent.hidden"),
+                "{e}"
+            );
+        }
     }
 
     #[test]

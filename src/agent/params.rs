@@ -23,7 +23,8 @@ pub struct Entry {
 impl Entry {
     /// Number of elements.
     pub fn numel(&self) -> i64 {
-        self.shape.iter().product()
+        // Saturating: a declared size past any memory is refused by its count, not wrapped.
+        self.shape.iter().fold(1i64, |n, &d| n.saturating_mul(d))
     }
 }
 
@@ -48,7 +49,7 @@ pub struct Builder {
 impl Builder {
     /// Elements declared so far, parameters and buffers.
     pub fn numel(&self) -> i64 {
-        self.p_len + self.b_len
+        self.p_len.saturating_add(self.b_len)
     }
 
     /// Declares a trainable parameter; returns its index.
@@ -58,7 +59,7 @@ impl Builder {
             shape: shape.to_vec(),
             offset: self.p_len,
         };
-        self.p_len += e.numel();
+        self.p_len = self.p_len.saturating_add(e.numel());
         self.params.push((e, init));
         self.params.len() - 1
     }
@@ -70,7 +71,7 @@ impl Builder {
             shape: shape.to_vec(),
             offset: self.b_len,
         };
-        self.b_len += e.numel();
+        self.b_len = self.b_len.saturating_add(e.numel());
         self.buffers.push((e, value));
         self.buffers.len() - 1
     }

@@ -761,6 +761,8 @@ fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
     // (name, task) -> seed -> step -> score, seeds in order of first appearance.
     type Seeds = Vec<(String, BTreeMap<u64, f64>)>;
     let mut by: BTreeMap<(String, Option<String>), Seeds> = BTreeMap::new();
+    let known = crate::env::task::task_names();
+    let mut other_tasks = BTreeSet::new();
     for (i, l) in lines.enumerate() {
         if l.trim().is_empty() {
             continue;
@@ -787,50 +789,60 @@ fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
             return Err(bad(&format!("negative {}", header[cf].trim())));
         }
         let r = number(cr, header[cr].trim())?;
-        {
-            let a = f
-                .get(ca)
-                .ok_or_else(|| bad(&format!("no {}", header[ca].trim())))?;
-            let task = match ct {
-                Some(c) => {
-                    let t = f.get(c).ok_or_else(|| bad("no task"))?;
-                    let t = registry_name(t.trim());
-                    if !crate::env::task::task_names().contains(&t) {
-                        return Err(bad(&format!(
-                            "task '{t}' is not a task of this program (`ddpg-pixels tasks` lists them)"
-                        )));
-                    }
-                    Some(t.to_string())
+        let a = f
+            .get(ca)
+            .map(|a| a.trim())
+            .filter(|a| !a.is_empty())
+            .ok_or_else(|| bad(&format!("no {}", header[ca].trim())))?;
+        let task = match ct {
+            Some(c) => {
+                let t = f
+                    .get(c)
+                    .map(|t| t.trim())
+                    .filter(|t| !t.is_empty())
+                    .ok_or_else(|| bad("no task"))?;
+                let t = registry_name(t);
+                if !known.contains(&t) {
+                    // Published files cover tasks this program does not have.
+                    other_tasks.insert(t.to_string());
+                    continue;
                 }
-                None => None,
-            };
-            // A saved group of several tasks is labelled "TASK: setting"; the task is its own
-            // column, so the name is the setting.
-            let a = a.trim();
-            let name = match &task {
-                Some(t) if source == AnchorSource::Saved => {
-                    a.strip_prefix(&format!("{t}: ")).unwrap_or(a)
-                }
-                _ => a,
-            };
-            let seeds = by.entry((name.to_string(), task)).or_default();
-            let step = fr as u64;
-            let seed = match cs.and_then(|c| f.get(c)) {
-                Some(s) => s.trim().to_string(),
-                // Without a seed column: the first seed lacking this step.
-                None => seeds
-                    .iter()
-                    .find(|(_, m)| !m.contains_key(&step))
-                    .map(|(k, _)| k.clone())
-                    .unwrap_or_else(|| format!("#{}", seeds.len())),
-            };
-            match seeds.iter_mut().find(|(k, _)| *k == seed) {
-                Some((_, m)) => {
-                    m.insert(step, r);
-                }
-                None => seeds.push((seed, BTreeMap::from([(step, r)]))),
+                Some(t.to_string())
             }
+            None => None,
+        };
+        // A saved group of several tasks is labelled "TASK: setting"; the task is its own
+        // column, so the name is the setting.
+        let name = match &task {
+            Some(t) if source == AnchorSource::Saved => {
+                a.strip_prefix(&format!("{t}: ")).unwrap_or(a)
+            }
+            _ => a,
+        };
+        let seeds = by.entry((name.to_string(), task)).or_default();
+        let step = fr as u64;
+        let seed = match cs.and_then(|c| f.get(c)) {
+            Some(s) => s.trim().to_string(),
+            // Without a seed column: the first seed lacking this step.
+            None => seeds
+                .iter()
+                .find(|(_, m)| !m.contains_key(&step))
+                .map(|(k, _)| k.clone())
+                .unwrap_or_else(|| format!("#{}", seeds.len())),
+        };
+        match seeds.iter_mut().find(|(k, _)| *k == seed) {
+            Some((_, m)) => {
+                m.insert(step, r);
+            }
+            None => seeds.push((seed, BTreeMap::from([(step, r)]))),
         }
+    }
+    if !other_tasks.is_empty() {
+        eprintln!(
+            "note: --anchor {}: rows of tasks this program does not have are left out ({})",
+            path.display(),
+            other_tasks.into_iter().collect::<Vec<_>>().join(", ")
+        );
     }
     if by.is_empty() {
         return Err(CompareError::Input(format!(
@@ -957,26 +969,31 @@ mod tests {
             let e = read_anchors(&csv).unwrap_err().to_string();
             assert!(e.contains("line 3") && e.contains(what), "{row}: {e}");
         }
-        // The columns in another order: a row without its agent, or naming a task this
-        // program does not have, is an error too.
+        // The columns in another order: a row without its agent (or a blank one), or without
+        // its task, is an error too.
         let head = "frame,episode_reward,agent,task\n";
         for (row, what) in [
             ("2000,500", "no agent"),
+            ("2000,500,,cartpole_swingup", "no agent"),
             ("2000,500,x", "no task"),
-            (
-                "2000,500,x,cartpole_swingdown",
-                "task 'cartpole_swingdown' is not a task",
-            ),
         ] {
             std::fs::write(&csv, format!("{head}1000,4,x,cartpole_swingup\n{row}\n")).unwrap();
             let e = read_anchors(&csv).unwrap_err().to_string();
             assert!(e.contains("line 3") && e.contains(what), "{row}: {e}");
         }
-        std::fs::write(&csv, format!("{head}1000,4,x,cup_catch\n")).unwrap();
-        assert_eq!(
-            read_anchors(&csv).unwrap()[0].task.as_deref(),
-            Some("ball_in_cup_catch")
-        );
+        // Rows of a task this program does not have are left out (published files hold every
+        // task of the suite); dm_control's name for ball in cup reads as ours.
+        std::fs::write(
+            &csv,
+            format!("{head}1000,4,x,cup_catch\n1000,9,x,humanoid_run\n"),
+        )
+        .unwrap();
+        let anchors = read_anchors(&csv).unwrap();
+        assert_eq!(anchors.len(), 1);
+        assert_eq!(anchors[0].task.as_deref(), Some("ball_in_cup_catch"));
+        std::fs::write(&csv, format!("{head}1000,9,x,humanoid_run\n")).unwrap();
+        let e = read_anchors(&csv).unwrap_err().to_string();
+        assert!(e.contains("no rows"), "{e}");
         assert_eq!(
             [step_label(100_000), step_label(1500), step_label(300)],
             ["100k", "1500", "300"]

@@ -94,21 +94,6 @@ impl MetricsWriter {
         })
     }
 
-    /// Reopen the CSV and JSONL files of `dir` for appending, after [`truncate_after`]
-    /// replaced them (the handles held before point at the replaced files); the TensorBoard
-    /// writer is kept.
-    pub fn reopen(&mut self, dir: &Path) -> io::Result<()> {
-        let open = |name: &str| {
-            OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(dir.join(name))
-        };
-        self.csv = open("metrics.csv")?;
-        self.jsonl = open("metrics.jsonl")?;
-        Ok(())
-    }
-
     /// Record a training episode.
     pub fn train(&mut self, r: &TrainRow) -> io::Result<()> {
         writeln!(

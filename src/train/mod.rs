@@ -276,13 +276,20 @@ impl Parts {
         let replay =
             ReplayBuffer::new(rcfg.clone()).map_err(|e| TrainError::Input(e.to_string()))?;
         // An evaluation video is held whole in memory beside the (full) replay buffer.
-        crate::report::video::check_memory(
-            env.episode_agent_steps() + 1,
-            cfg.video_size,
-            crate::hw::mem_available().map(|a| a.saturating_sub(need)),
-            "video_size",
-        )
-        .map_err(TrainError::Input)?;
+        if cfg.video_every > 0 {
+            crate::report::video::check_memory(
+                env.episode_agent_steps() + 1,
+                cfg.video_size,
+                crate::hw::mem_available().map(|a| a.saturating_sub(need)),
+                "video_size",
+            )
+            .map_err(TrainError::Input)?;
+        }
+        // The actor thread builds a second agent of its own, on the CPU.
+        if cfg.actor_thread {
+            crate::agent::check_memory(agent.numel(), tch::Device::Cpu, crate::hw::mem_available())
+                .map_err(|e| TrainError::Input(format!("the actor thread's copy: {e}")))?;
+        }
         let batch = Batch::new(&rcfg, cfg.agent.batch_size);
         let share = if cfg.threads == 0 && device == tch::Device::Cpu {
             crate::hw::CoreShare::new(tch::get_num_threads().max(1) as usize)
@@ -297,6 +304,16 @@ impl Parts {
             rng,
             share,
         })
+    }
+
+    /// Begins an episode from `seed`: resets the env and the exploration noise and stores the
+    /// first frame. Returns its observation.
+    fn begin_episode(&mut self, seed: u64) -> Result<Obs, TrainError> {
+        let ts = self.env.reset(Some(seed))?;
+        self.agent.reset_noise();
+        self.replay
+            .start_episode(frame_of(&self.env, &ts.observation))?;
+        Ok(ts.observation)
     }
 }
 
@@ -325,9 +342,10 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// Start a new run. Everything is built and checked before the directory is touched, so
-    /// that a run refused (bad settings, not enough memory) leaves an existing one as it was,
-    /// `--force` or not.
+    /// Start a new run. The directory is taken (made if missing, locked) first; the env,
+    /// agent and replay are built and checked, and the first episode begun, before anything
+    /// in it is written, so that a run refused (bad settings, not enough memory) leaves an
+    /// existing one as it was, `--force` or not.
     pub fn new(cfg: TrainConfig, opts: &RunOptions) -> Result<Trainer, TrainError> {
         cfg.validate().map_err(TrainError::Input)?;
         let path = opts
@@ -338,13 +356,15 @@ impl Trainer {
         let dir = RunDir::claim(&path, opts.force)?;
         let st = LoopState::default();
         let rng = ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F5A_3B1E);
-        let made = Parts::build(&cfg, opts.quiet, rng)
-            .and_then(|parts| {
-                dir.clear()?;
-                dir.write_config(&cfg, &Meta::now(&opts.command))?;
-                Self::assemble(cfg, dir, opts.quiet, st, parts)
-            })
-            .and_then(|mut t| t.start_episode().map(|_| t));
+        let made = Parts::build(&cfg, opts.quiet, rng).and_then(|mut parts| {
+            let obs = parts.begin_episode(episode_seed(cfg.seed, st.episode))?;
+            dir.clear()?;
+            dir.write_config(&cfg, &Meta::now(&opts.command))?;
+            let mut t = Self::assemble(cfg, dir, opts.quiet, st, parts)?;
+            t.obs = obs;
+            t.reset_episode_stats();
+            Ok(t)
+        });
         if made.is_err() && !existed {
             // Nothing was trained: leave no half-made run directory behind.
             let _ = std::fs::remove_dir_all(&path);
@@ -430,6 +450,12 @@ impl Trainer {
                 ck.display()
             )));
         }
+        cfg.validate().map_err(|e| {
+            TrainError::Input(format!(
+                "{}: {e} (edit it to resume)",
+                path.join("config.toml").display()
+            ))
+        })?;
         let corrupt = |what: String| {
             TrainError::Input(format!("corrupt checkpoint {}: {what}", ck.display()))
         };
@@ -465,28 +491,31 @@ impl Trainer {
                 "note: the checkpoint has no replay buffer (save_replay = false); resuming with an empty one"
             );
         }
-        let restored = match st.env.clone() {
+        let (obs, new_episode) = match st.env.clone() {
             Some(snap) if !snap.needs_reset && !parts.replay.is_empty() => {
                 parts
                     .env
                     .restore(&snap)
                     .map_err(|e| corrupt(format!("trainer.json: env: {e}")))?;
-                Some(current_observation(&parts.env, cfg.env.obs))
+                (current_observation(&parts.env, cfg.env.obs), false)
             }
-            _ => None,
+            _ => (
+                parts.begin_episode(episode_seed(cfg.seed, st.episode))?,
+                true,
+            ),
         };
         // Everything loaded and checked: only now drop the metrics rows past the checkpoint.
         metrics::truncate_after(&dir.path, st.step).map_err(|e| TrainError::io(&dir.path, e))?;
         let mut t = Self::assemble(cfg, dir, quiet, st, parts)?;
-        match restored {
-            Some(obs) => t.obs = obs,
-            None => t.start_episode()?,
+        t.obs = obs;
+        if new_episode {
+            t.reset_episode_stats();
         }
         Ok(t)
     }
 
-    /// A trainer of the run in `dir` from its built parts: opens the metrics files (and a
-    /// TensorBoard events file), the first write to the directory.
+    /// A trainer of the run in `dir` from its built parts: opens the metrics files and a
+    /// TensorBoard events file, the last of the run's set-up.
     fn assemble(
         cfg: TrainConfig,
         dir: RunDir,

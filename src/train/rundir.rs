@@ -127,7 +127,7 @@ pub struct Timers {
     pub wait: f64,
 }
 
-/// A run directory. One made by [`RunDir::create`] or [`RunDir::open`] holds the directory's
+/// A run directory. One made by [`RunDir::claim`], [`RunDir::create`] or [`RunDir::open`] holds the directory's
 /// lock (an exclusive `flock` on its `.lock` file) until it is dropped, so that no second
 /// process trains into, resumes or overwrites a run that one is training.
 pub struct RunDir {
@@ -214,13 +214,23 @@ impl RunDir {
                     path.display()
                 )));
             }
-        } else {
-            std::fs::create_dir_all(path).map_err(|e| TrainError::io(path, e))?;
+            return Ok(RunDir {
+                path: path.to_path_buf(),
+                _lock: Some(lock(path)?),
+            });
         }
-        Ok(RunDir {
-            path: path.to_path_buf(),
-            _lock: Some(lock(path)?),
-        })
+        std::fs::create_dir_all(path).map_err(|e| TrainError::io(path, e))?;
+        match lock(path) {
+            Ok(l) => Ok(RunDir {
+                path: path.to_path_buf(),
+                _lock: Some(l),
+            }),
+            Err(e) => {
+                // The folder was made here: leave none behind.
+                let _ = std::fs::remove_dir_all(path);
+                Err(e)
+            }
+        }
     }
 
     /// Remove the files this program writes into a run directory (an earlier run's, where
