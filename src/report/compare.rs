@@ -76,17 +76,32 @@ impl Comparison {
         let tasks: BTreeSet<String> = runs.iter().map(|(_, c)| c.env.task.clone()).collect();
         let mut groups: BTreeMap<String, Group> = BTreeMap::new();
         for (run, cfg) in runs {
-            let (rows, unread) = read_eval_rows_counted(&run)
-                .map_err(|e| CompareError::Input(format!("{}: no metrics ({e})", run.display())))?;
+            let (rows, unread) = read_eval_rows_counted(&run).map_err(|e| {
+                CompareError::Input(format!(
+                    "{}: no metrics ({e})",
+                    run.join("metrics.jsonl").display()
+                ))
+            })?;
             if unread > 0 {
                 eprintln!(
                     "warning: {}: {unread} line(s) do not read as metrics rows and are left out",
                     run.join("metrics.jsonl").display()
                 );
             }
-            let summary: Option<Summary> = std::fs::read(run.join("summary.json"))
-                .ok()
-                .and_then(|b| serde_json::from_slice(&b).ok());
+            // A run still training has no summary.json yet; one that does not read is said.
+            let summary: Option<Summary> = match std::fs::read(run.join("summary.json")) {
+                Ok(b) => match serde_json::from_slice(&b) {
+                    Ok(v) => Some(v),
+                    Err(e) => {
+                        eprintln!(
+                            "warning: {}: does not read ({e}); its wall-clock and rates are left out",
+                            run.join("summary.json").display()
+                        );
+                        None
+                    }
+                },
+                Err(_) => None,
+            };
             let setting = group_label(&cfg);
             let label = if tasks.len() > 1 {
                 format!("{}: {setting}", cfg.env.task)

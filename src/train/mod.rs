@@ -405,7 +405,9 @@ impl Trainer {
         let configured = cfg.steps;
         let ck = dir.latest().ok_or_else(|| {
             TrainError::Input(format!(
-                "{} has no checkpoint to resume from (checkpoints/latest is missing)",
+                "{} has no checkpoint to resume from (checkpoints/latest is missing or holds no \
+                 trainer.json; a run stopped before its first checkpoint starts again with \
+                 --force)",
                 path.display()
             ))
         })?;

@@ -152,6 +152,8 @@ pub fn evaluate(
     }
     let (run, ck) = locate_checkpoint(arg, which)?;
     let cfg = read_config_file(&run.join("config.toml"))?;
+    cfg.validate()
+        .map_err(|e| TrainError::Input(format!("{}: {e}", run.join("config.toml").display())))?;
     let mut env = Env::new(cfg.env.clone())?;
     if video {
         let frames = env.episode_agent_steps() + 1;
@@ -169,6 +171,8 @@ pub fn evaluate(
         std::fs::create_dir_all(&videos).map_err(|e| TrainError::io(&videos, e))?;
     }
     let stem = videos.join("eval_cli");
+    let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    let before = modified(&stem.with_extension("gif"));
     let seeds = match seed {
         None => eval_seeds(episodes),
         Some(s) => held_out_seeds(s, episodes, cfg.seed, training_episodes(&run, &cfg)),
@@ -187,7 +191,10 @@ pub fn evaluate(
         stats: stats_row(0, &returns, 0.0),
         seeds,
         returns,
-        video: video.then(|| stem.with_extension("gif")),
+        // Only a video this evaluation wrote (the viewer may not have opened).
+        video: video
+            .then(|| stem.with_extension("gif"))
+            .filter(|p| modified(p).is_some_and(|t| Some(t) != before)),
     })
 }
 

@@ -335,13 +335,29 @@ impl RunDir {
             let _ = std::fs::remove_dir_all(&tmp);
             return Err(e);
         }
-        let _ = std::fs::remove_dir_all(&old);
-        if dst.exists() {
+        remove_any(&old);
+        // Whatever holds the name (a checkpoint, or a file or link put there) moves aside;
+        // `symlink_metadata` sees a dangling link, which `exists` does not.
+        if std::fs::symlink_metadata(&dst).is_ok() {
             std::fs::rename(&dst, &old).map_err(|e| TrainError::io(&dst, e))?;
         }
         std::fs::rename(&tmp, &dst).map_err(|e| TrainError::io(&dst, e))?;
-        let _ = std::fs::remove_dir_all(&old);
+        remove_any(&old);
         Ok(dst)
+    }
+}
+
+/// Removes `path` if it exists: a directory with its contents, or a file or link (a link
+/// itself, not what it points to). Errors are ignored.
+fn remove_any(path: &Path) {
+    match std::fs::symlink_metadata(path) {
+        Ok(m) if m.is_dir() => {
+            let _ = std::fs::remove_dir_all(path);
+        }
+        Ok(_) => {
+            let _ = std::fs::remove_file(path);
+        }
+        Err(_) => {}
     }
 }
 
@@ -440,5 +456,44 @@ mod tests {
         std::fs::write(only_lock.join("notes.txt"), "mine").unwrap();
         let m = RunDir::create(&only_lock, false).err().unwrap().to_string();
         assert!(m.contains("already exists"), "{m}");
+    }
+
+    /// A checkpoint is saved over whatever holds its name: an earlier checkpoint, a file, or
+    /// a link that points nowhere; nothing of the swap is left beside it.
+    #[test]
+    fn checkpoints_replace_whatever_holds_their_name() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = RunDir::create(&tmp.path().join("run"), false).unwrap();
+        let c = run.path.join("checkpoints");
+        let save = |k: &str| {
+            run.save_checkpoint("best", |d| {
+                std::fs::write(d.join("trainer.json"), k).map_err(|e| TrainError::io(d, e))
+            })
+            .unwrap()
+        };
+        let check = |k: &str| {
+            assert_eq!(
+                std::fs::read_to_string(c.join("best/trainer.json")).unwrap(),
+                k
+            );
+            let mut names: Vec<String> = std::fs::read_dir(&c)
+                .unwrap()
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect();
+            names.sort();
+            assert_eq!(names, ["best"], "left beside it");
+        };
+        save("1");
+        check("1");
+        save("2");
+        check("2");
+        std::fs::remove_dir_all(c.join("best")).unwrap();
+        std::os::unix::fs::symlink(tmp.path().join("nowhere"), c.join("best")).unwrap();
+        save("3");
+        check("3");
+        std::fs::remove_dir_all(c.join("best")).unwrap();
+        std::fs::write(c.join("best"), "a file").unwrap();
+        save("4");
+        check("4");
     }
 }
