@@ -896,21 +896,34 @@ fn resume_args(run: &RunSpec, spec: &SweepSpec) -> Vec<String> {
 }
 
 /// Where a run stands: complete, resumable or new (see [`RunStatus`]). With `steps` (the
-/// spec's), a finished run that stopped short of them is resumable: the sweep extends it.
+/// spec's), a finished run that stopped short of them is resumable: the sweep extends it; and
+/// a stopped one whose checkpoint is already at or past them is complete (a resume could not
+/// go on).
 pub fn status(run: &RunSpec, steps: Option<u64>) -> RunStatus {
     let dir = RunDir::unlocked(&run.dir);
     let summary = run.dir.join("summary.json");
-    let done = || {
-        fs::read(&summary)
+    let json_step = |path: PathBuf, key: &str| {
+        fs::read(path)
             .ok()
             .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-            .and_then(|v| v["steps"].as_u64())
+            .and_then(|v| v[key].as_u64())
     };
-    let resumable = dir.latest().is_some();
-    if summary.is_file() && (steps.is_none() || !resumable || done() >= steps) {
+    let latest = dir.latest();
+    let resumable = latest.is_some();
+    let at = || {
+        latest
+            .as_ref()
+            .and_then(|ck| json_step(ck.join("trainer.json"), "step"))
+    };
+    if summary.is_file()
+        && (steps.is_none() || !resumable || json_step(summary.clone(), "steps") >= steps)
+    {
         RunStatus::Complete
     } else if resumable {
-        RunStatus::Resumable
+        match (steps, at()) {
+            (Some(s), Some(at)) if at >= s => RunStatus::Complete,
+            _ => RunStatus::Resumable,
+        }
     } else {
         RunStatus::New
     }
@@ -1756,6 +1769,12 @@ set = { "agent.n_step" = 3 }
         fs::write(latest.join("agent.ckpt"), "").unwrap();
         assert_eq!(status(&run, None), RunStatus::New);
         fs::write(latest.join("trainer.json"), "{}").unwrap();
+        assert_eq!(status(&run, None), RunStatus::Resumable);
+        // Stopped at or past the spec's steps: nothing left to resume.
+        fs::write(latest.join("trainer.json"), r#"{"step": 2376}"#).unwrap();
+        assert_eq!(status(&run, Some(2000)), RunStatus::Complete);
+        assert_eq!(status(&run, Some(2376)), RunStatus::Complete);
+        assert_eq!(status(&run, Some(3000)), RunStatus::Resumable);
         assert_eq!(status(&run, None), RunStatus::Resumable);
         fs::write(run.dir.join("summary.json"), "{}").unwrap();
         assert_eq!(status(&run, None), RunStatus::Complete);
