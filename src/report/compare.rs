@@ -237,11 +237,12 @@ impl Comparison {
         md.push_str("| IQM over tasks [95% CI] |");
         for s in &strata {
             match stats::iqm_ci95(s) {
-                Some((lo, hi)) => {
+                Some(ci) => {
                     let pooled: Vec<f64> = s.iter().flatten().copied().collect();
                     md.push_str(&format!(
-                        " {:.0} [{lo:.0}, {hi:.0}] ({}) |",
+                        " {:.0} {} ({}) |",
                         stats::iqm(&pooled),
+                        interval(ci, s.iter().all(|t| t.len() < 2)),
                         if s.len() == 1 {
                             "1 task".to_string()
                         } else {
@@ -284,7 +285,7 @@ impl Comparison {
             |v: Option<f64>, p: usize| v.map(|v| format!("{v:.p$}")).unwrap_or_else(|| "-".into());
         let cells = |v: Option<stats::Summary>| match v {
             Some(v) => format!(
-                " {} ({}) | {:.0} [{:.0}, {:.0}] |",
+                " {} ({}) | {:.0} {} |",
                 mean_std(v.mean, v.std, v.values.len()),
                 v.values
                     .iter()
@@ -292,8 +293,7 @@ impl Comparison {
                     .collect::<Vec<_>>()
                     .join(", "),
                 v.iqm,
-                v.iqm_ci.0,
-                v.iqm_ci.1
+                interval(v.iqm_ci, v.values.len() < 2)
             ),
             None => " - | - |".into(),
         };
@@ -714,6 +714,16 @@ fn registry_name(name: &str) -> &str {
     match name {
         "cup_catch" => "ball_in_cup_catch",
         n => n,
+    }
+}
+
+/// A 95% interval as a table shows it: `[lo, hi]`, or a note where every stratum has one
+/// seed (`single`), so that resampling cannot move the value and the interval says nothing.
+fn interval((lo, hi): (f64, f64), single: bool) -> String {
+    if single {
+        "(one seed: no interval)".into()
+    } else {
+        format!("[{lo:.0}, {hi:.0}]")
     }
 }
 
@@ -1337,8 +1347,9 @@ mod tests {
         // mean 567; DrQ-v2 (700, 900, 100, 300) cuts one at each end: (300 + 700) / 2.
         let iqm = line("| IQM over tasks");
         assert!(iqm.contains("| 567 ["), "{iqm}");
+        // A column with one seed per task has no interval to give.
         assert!(
-            iqm.contains("(2 tasks) | 900 [900, 900] (1 task) | 500 ["),
+            iqm.contains("(2 tasks) | 900 (one seed: no interval) (1 task) | 500 ["),
             "{iqm}"
         );
         // Per task, the published row has the seeds' values at the step.
