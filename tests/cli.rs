@@ -445,6 +445,50 @@ fn smoke_pixels_osmesa() {
     assert!(cfg.contains("precision = \"fp32\""), "{cfg}");
 }
 
+/// A pixel run that asks for bf16 warns on a CPU without bf16 units (libtorch emulates bf16
+/// there) and only there; fp32 pixel runs and state runs (all fp32) never do.
+#[test]
+fn bf16_without_bf16_units_warns_and_still_trains() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fast = ddpg_pixels::hw::cpu_has_fast_bf16();
+    let warning = "warning: precision bf16 on a CPU without avx512_bf16 or AMX";
+    for (obs, precision, warns) in [
+        ("pixels", "bf16", !fast),
+        ("pixels", "fp32", false),
+        ("state", "bf16", false),
+    ] {
+        let dir = tmp.path().join(format!("{obs}_{precision}"));
+        // 25 agent steps, inside the warm-up: no update, so emulated bf16 costs nothing here.
+        let o = run(&[
+            "train",
+            "cartpole_swingup",
+            "--smoke",
+            "--quiet",
+            "--obs",
+            obs,
+            "--precision",
+            precision,
+            "--out",
+            dir.to_str().unwrap(),
+            "--set",
+            "steps=200",
+            "--set",
+            "eval_every=200",
+            "--set",
+            "eval_episodes=1",
+            "--set",
+            "video_every=0",
+        ]);
+        assert_exit(&o, 0, &["done: 200 env steps"]);
+        let t = text(&o);
+        assert_eq!(
+            t.matches(warning).count(),
+            usize::from(warns),
+            "{obs} {precision} (CPU with bf16 units: {fast}):\n{t}"
+        );
+    }
+}
+
 #[test]
 fn smoke_state() {
     let tmp = tempfile::tempdir().unwrap();

@@ -59,6 +59,25 @@ pub fn auto_is_bf16(device: tch::Device) -> bool {
     }
 }
 
+/// The warning for a pixel agent whose products compute in bf16 on a CPU without bf16 units
+/// (`avx512_bf16` or AMX): libtorch emulates them there, several times slower than fp32.
+/// `None` where bf16 is not asked for, not used (state agents compute in fp32), on another
+/// device, or where the CPU has the units.
+pub fn emulated_bf16_warning(
+    kind: tch::Kind,
+    device: tch::Device,
+    pixels: bool,
+    cpu_has_fast_bf16: bool,
+) -> Option<String> {
+    (pixels && kind == tch::Kind::BFloat16 && device == tch::Device::Cpu && !cpu_has_fast_bf16)
+        .then(|| {
+            "warning: precision bf16 on a CPU without avx512_bf16 or AMX: libtorch emulates \
+             bf16 products here, so the pixel update runs several times slower than in fp32 \
+             (`--precision auto` picks fp32 on this CPU)"
+                .to_string()
+        })
+}
+
 /// The tensor kind the networks compute in for `p` on `device`.
 pub fn compute_kind(p: Precision, device: tch::Device) -> tch::Kind {
     let bf16 = match p {

@@ -1168,6 +1168,19 @@ mod tests {
     }
 
     #[test]
+    fn emulated_bf16_warns_only_for_pixel_bf16_on_a_cpu_without_bf16_units() {
+        use config::emulated_bf16_warning as warn;
+        let (bf, f) = (Kind::BFloat16, Kind::Float);
+        let w = warn(bf, Device::Cpu, true, false).expect("pixel bf16 on a plain CPU");
+        assert!(w.contains("avx512_bf16") && w.contains("fp32"), "{w}");
+        // Any one condition missing: no warning.
+        assert_eq!(warn(bf, Device::Cpu, true, true), None);
+        assert_eq!(warn(f, Device::Cpu, true, false), None);
+        assert_eq!(warn(bf, Device::Cpu, false, false), None);
+        assert_eq!(warn(bf, Device::Cuda(0), true, false), None);
+    }
+
+    #[test]
     fn precision_resolves() {
         use crate::hw::{cpu_has_fast_bf16, cuda_compute_capability};
         use config::compute_kind;

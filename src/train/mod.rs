@@ -264,6 +264,14 @@ impl Parts {
         let spec = env.observation_spec();
         let action_dim = env.action_spec().dim;
         let agent = Agent::new(&cfg.agent, spec, action_dim, device, cfg.seed)?;
+        if let Some(w) = crate::agent::config::emulated_bf16_warning(
+            agent.compute_kind(),
+            device,
+            matches!(spec, ObsSpec::Pixels { .. }),
+            crate::hw::cpu_has_fast_bf16(),
+        ) {
+            eprintln!("{w}");
+        }
         let rcfg = replay_config(&cfg.env, spec, action_dim, &cfg.agent);
         let need = ReplayBuffer::bytes_needed(&rcfg);
         if !quiet {
