@@ -989,7 +989,11 @@ pub fn check_existing(spec: &SweepSpec, runs: &[RunSpec]) -> Result<(), SweepErr
             continue;
         }
         let theirs = read_config_file(&config).map_err(|e| input(e.to_string()))?;
-        let ours = planned_config(run, spec).map_err(input)?;
+        let mut ours = planned_config(run, spec).map_err(input)?;
+        // A run records the look its machine picked for `auto`.
+        if ours.env.quality == crate::render::RenderQuality::Auto {
+            ours.env.quality = theirs.env.quality;
+        }
         let norm = |mut c: TrainConfig| {
             c.threads = 0;
             c.steps = 0;

@@ -1609,3 +1609,118 @@ fn drq_copies_need_augmentation() {
         Err(AgentError::Config(_))
     ));
 }
+
+fn env_info(task: &str, action_repeat: usize) -> policy_file::EnvInfo {
+    policy_file::EnvInfo {
+        task: task.into(),
+        action_repeat,
+        frame_stack: 3,
+        image_size: 24,
+        camera: "fixed".into(),
+        render_every_repeat: false,
+        action_low: vec![-1.0],
+        action_high: vec![1.0],
+        look: Some(ddpg_pixels::render::RenderQuality::Cheap),
+    }
+}
+
+/// A saved description and one rebuilt from other settings differ exactly where acting
+/// differs: env settings, preprocessing and layer shapes are reported by key, while training
+/// hyperparameters, wording and keys an older file lacks are not.
+#[test]
+fn description_differences_name_what_changes_how_the_policy_acts() {
+    threads();
+    let obs = px(9, 24, 24);
+    let cfg = small_pixel_cfg();
+    let a = Agent::new(&cfg, obs, 1, Device::Cpu, 1).unwrap();
+    let info = env_info("cartpole_swingup", 8);
+    let saved = policy_file::describe(&a, Some(&info));
+    assert!(policy_file::description_differences(&saved, &saved).is_empty());
+
+    // Training hyperparameters only: nothing that acting reads.
+    let mut lr = cfg.clone();
+    lr.actor_lr *= 3.0;
+    lr.critic_layer_norm = !lr.critic_layer_norm;
+    let b = Agent::new(&lr, obs, 1, Device::Cpu, 2).unwrap();
+    let built = policy_file::describe(&b, Some(&info));
+    assert!(policy_file::description_differences(&saved, &built).is_empty());
+
+    // Env settings, one by one, by key with both values.
+    let mut other = info.clone();
+    other.action_repeat = 4;
+    other.task = "cartpole_balance".into();
+    other.look = Some(ddpg_pixels::render::RenderQuality::Dmc);
+    let built = policy_file::describe(&a, Some(&other));
+    let d = policy_file::description_differences(&saved, &built);
+    let keys: Vec<&str> = d.iter().map(|(k, _, _)| k.as_str()).collect();
+    assert_eq!(keys, ["env.action_repeat", "env.look", "env.task"], "{d:?}");
+    assert_eq!(d[0].1, "8");
+    assert_eq!(d[0].2, "4");
+    assert_eq!(d[2].1, "\"cartpole_swingup\"");
+
+    // The preprocessing and a layer's width.
+    let mut pre = cfg.clone();
+    pre.pixel_range = ddpg_pixels::agent::PixelRange::ZeroOne;
+    pre.hidden = vec![32, 48];
+    let c = Agent::new(&pre, obs, 1, Device::Cpu, 3).unwrap();
+    let d = policy_file::description_differences(&saved, &policy_file::describe(&c, Some(&info)));
+    let keys: Vec<&str> = d.iter().map(|(k, _, _)| k.as_str()).collect();
+    assert!(keys.contains(&"preprocessing.pixel_range"), "{d:?}");
+    assert!(keys.contains(&"architecture.actor.hidden[1].out"), "{d:?}");
+    assert!(keys.contains(&"architecture.actor.output.in"), "{d:?}");
+    assert!(!keys.iter().any(|k| k.ends_with("formula")), "{d:?}");
+
+    // An older file's description: a key it lacks is not compared; one the rebuilt side
+    // lacks is.
+    let mut older = saved.clone();
+    older["env"].as_object_mut().unwrap().remove("look");
+    older["observation"]["layout"] = serde_json::json!("older wording");
+    let built = policy_file::describe(&a, Some(&other));
+    let d = policy_file::description_differences(&older, &built);
+    let keys: Vec<&str> = d.iter().map(|(k, _, _)| k.as_str()).collect();
+    assert_eq!(keys, ["env.action_repeat", "env.task"], "{d:?}");
+    let d = policy_file::description_differences(&saved, &policy_file::describe(&a, None));
+    assert_eq!(d.len(), 1, "{d:?}");
+    assert_eq!((d[0].0.as_str(), d[0].2.as_str()), ("env", "null"));
+}
+
+/// A run whose settings leave the look to the machine keeps the look its policy was trained
+/// in; a look the settings name, a state run, and a description without a look change
+/// nothing.
+#[test]
+fn the_trained_look_is_kept_where_the_settings_say_auto() {
+    use ddpg_pixels::env::{EnvConfig, ObsMode};
+    use ddpg_pixels::render::RenderQuality as Q;
+    use ddpg_pixels::train::playback::keep_trained_look;
+    let desc = |look: Option<&str>| {
+        let mut env = serde_json::json!({"task": "cartpole_swingup"});
+        if let Some(l) = look {
+            env["look"] = serde_json::json!(l);
+        }
+        serde_json::json!({ "env": env })
+    };
+    let pixels = |quality| EnvConfig {
+        obs: ObsMode::Pixels,
+        quality,
+        ..Default::default()
+    };
+    for (saved, want) in [("dmc", Q::Dmc), ("cheap", Q::Cheap)] {
+        let mut e = pixels(Q::Auto);
+        keep_trained_look(&mut e, Some(&desc(Some(saved))));
+        assert_eq!(e.quality, want);
+    }
+    let mut e = pixels(Q::Cheap);
+    keep_trained_look(&mut e, Some(&desc(Some("dmc"))));
+    assert_eq!(e.quality, Q::Cheap, "a look the settings name stays");
+    for d in [Some(desc(None)), Some(desc(Some("bogus"))), None] {
+        let mut e = pixels(Q::Auto);
+        keep_trained_look(&mut e, d.as_ref());
+        assert_eq!(e.quality, Q::Auto, "{d:?}");
+    }
+    let mut e = EnvConfig {
+        obs: ObsMode::State,
+        ..Default::default()
+    };
+    keep_trained_look(&mut e, Some(&desc(Some("dmc"))));
+    assert_eq!(e.quality, Q::Auto, "state runs render nothing");
+}

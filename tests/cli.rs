@@ -98,11 +98,11 @@ fn check_run_dir(dir: &Path, steps: u64) {
     assert_eq!(env["task"], cfg.env.task.as_str(), "{env}");
     assert_eq!(env["action_repeat"], cfg.env.action_repeat, "{env}");
     assert_eq!(env["frame_stack"], cfg.env.frame_stack, "{env}");
+    // config.toml names the look the run rendered in, not `auto`, for resumes and evals on
+    // other machines
     match (cfg.env.obs, cfg.env.quality) {
         (ddpg_pixels::env::ObsMode::State, _) => assert!(env.get("look").is_none(), "{env}"),
-        (_, ddpg_pixels::render::RenderQuality::Auto) => {
-            assert!(env["look"] == "cheap" || env["look"] == "dmc", "{env}")
-        }
+        (_, ddpg_pixels::render::RenderQuality::Auto) => panic!("look left to `auto`: {env}"),
         (_, q) => assert_eq!(env["look"], serde_json::to_value(q).unwrap(), "{env}"),
     }
     // the video: one frame at reset and one per agent step, at the configured size
@@ -1093,6 +1093,74 @@ fn resumes_that_cannot_go_on_leave_the_run_as_it_was() {
     let o = run(&["train", "--resume", d, "--steps", "2000"]);
     assert_exit(&o, 2, &["corrupt checkpoint", "trainer.json: env"]);
     assert!(tree(&dir) == before, "a refused resume changed the run");
+}
+
+/// A run's config.toml edited away from what its checkpoints' policy files say (a setting
+/// that changes how the policy acts but not the shapes of its weights: the task, the action
+/// repeat) is refused by eval, record and resume, naming the key, and leaves the run as it
+/// was. An edited training hyperparameter is not refused; restored, the run evaluates again.
+#[test]
+fn a_config_edited_away_from_its_saved_policy_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    state_run_1000(&dir, &[]);
+    let p = dir.join("config.toml");
+    let original = std::fs::read_to_string(&p).unwrap();
+    assert!(original.contains("action_repeat = 2\n"), "{original}");
+    let out = tmp.path().join("videos");
+    let o = out.to_str().unwrap();
+    for (from, to, key) in [
+        (
+            "action_repeat = 2\n",
+            "action_repeat = 4\n",
+            "env.action_repeat is 2 there, 4 here",
+        ),
+        (
+            "task = \"cartpole_swingup\"",
+            "task = \"cartpole_balance\"",
+            "env.task is \"cartpole_swingup\" there, \"cartpole_balance\" here",
+        ),
+    ] {
+        std::fs::write(&p, original.replace(from, to)).unwrap();
+        let before = tree(&dir);
+        let task = if from.starts_with("task") {
+            "cartpole_balance"
+        } else {
+            "cartpole_swingup"
+        };
+        for args in [
+            vec!["eval", d, "--episodes", "1"],
+            vec!["eval", d, "--checkpoint", "latest", "--episodes", "1"],
+            vec!["record", task, "--policy", d, "--episodes", "1", "--out", o],
+            vec!["train", "--resume", d, "--steps", "1600"],
+        ] {
+            let r = run(&args);
+            assert_exit(
+                &r,
+                2,
+                &["config.toml does not match the policy saved with", key],
+            );
+            assert!(tree(&dir) == before, "{args:?} changed the run");
+        }
+        assert!(!out.exists(), "record wrote videos of a refused policy");
+    }
+    std::fs::write(
+        &p,
+        original.replace("actor_lr = 0.0003", "actor_lr = 0.001"),
+    )
+    .unwrap();
+    assert_exit(
+        &run(&["eval", d, "--episodes", "1"]),
+        0,
+        &["1 episodes, return"],
+    );
+    std::fs::write(&p, &original).unwrap();
+    assert_exit(
+        &run(&["eval", d, "--episodes", "1"]),
+        0,
+        &["1 episodes, return"],
+    );
 }
 
 /// A run saved without its replay (`save_replay = false`) resumes with an empty one, says so,

@@ -56,6 +56,80 @@ pub struct EnvInfo {
     pub look: Option<RenderQuality>,
 }
 
+impl EnvInfo {
+    /// The settings of `env` that a policy acting in it expects.
+    pub fn of(env: &crate::env::Env) -> EnvInfo {
+        let e = env.config();
+        let a = env.action_spec();
+        EnvInfo {
+            task: e.task.clone(),
+            action_repeat: e.action_repeat,
+            frame_stack: e.frame_stack,
+            image_size: e.image_size,
+            camera: env.task().camera().to_string(),
+            render_every_repeat: e.render_every_repeat,
+            action_low: a.low.clone(),
+            action_high: a.high.clone(),
+            look: env.look(),
+        }
+    }
+}
+
+/// Keys of a description that explain rather than define: wording may change between
+/// versions without changing how the policy runs.
+const PROSE_KEYS: [&str; 5] = ["layout", "flatten", "input", "range", "formula"];
+
+/// Where description `built` (of an agent and env built from a run's settings) departs from
+/// `saved` (a policy file's): one `(key, saved value, built value)` per difference, over the
+/// keys `saved` holds (older files hold fewer). Compared is what decides how the policy acts:
+/// the observation, preprocessing, layers, action size and env settings; not the agent's
+/// training hyperparameters (`agent_config`) nor the prose keys.
+pub fn description_differences(
+    saved: &serde_json::Value,
+    built: &serde_json::Value,
+) -> Vec<(String, String, String)> {
+    fn walk(
+        path: &str,
+        saved: &serde_json::Value,
+        built: Option<&serde_json::Value>,
+        out: &mut Vec<(String, String, String)>,
+    ) {
+        use serde_json::Value;
+        match (saved, built) {
+            (Value::Object(s), Some(Value::Object(b))) => {
+                for (k, v) in s {
+                    let top = path.is_empty();
+                    if (top && ["agent_config", "format", "version"].contains(&k.as_str()))
+                        || (v.is_string() && PROSE_KEYS.contains(&k.as_str()))
+                    {
+                        continue;
+                    }
+                    let p = if top {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    walk(&p, v, b.get(k), out);
+                }
+            }
+            (Value::Array(s), Some(Value::Array(b))) if s.len() == b.len() => {
+                for (i, (x, y)) in s.iter().zip(b).enumerate() {
+                    walk(&format!("{path}[{i}]"), x, Some(y), out);
+                }
+            }
+            (s, Some(b)) if s == b => {}
+            (s, b) => out.push((
+                path.to_string(),
+                s.to_string(),
+                b.map_or("missing".to_string(), |b| b.to_string()),
+            )),
+        }
+    }
+    let mut out = Vec::new();
+    walk("", saved, Some(built), &mut out);
+    out
+}
+
 fn err(path: &Path, msg: impl Into<String>) -> AgentError {
     AgentError::Checkpoint {
         path: path.display().to_string(),

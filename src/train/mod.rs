@@ -366,6 +366,12 @@ impl Trainer {
         let rng = ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F5A_3B1E);
         let made = Parts::build(&cfg, opts.quiet, rng).and_then(|mut parts| {
             let obs = parts.begin_episode(episode_seed(cfg.seed, st.episode))?;
+            // config.toml records the look this machine picked for `auto`, so that a resume,
+            // an eval or a record elsewhere renders the frames the policy learned from.
+            let mut cfg = cfg;
+            if let Some(look) = parts.env.look() {
+                cfg.env.quality = look;
+            }
             dir.clear()?;
             dir.write_config(&cfg, &Meta::now(&opts.command))?;
             let mut t = Self::assemble(cfg, dir, opts.quiet, st, parts)?;
@@ -478,7 +484,11 @@ impl Trainer {
         };
         // Load and check everything before the directory is written to: a checkpoint that does
         // not load leaves the run's files as they were.
+        let policy = ck.join("policy.safetensors");
+        let desc = playback::saved_description(&policy)?;
+        playback::keep_trained_look(&mut cfg.env, desc.as_ref());
         let mut parts = Parts::build(&cfg, quiet, rng)?;
+        playback::check_against_saved(desc.as_ref(), &policy, path, &parts.agent, &parts.env)?;
         parts
             .agent
             .load(&ck.join("agent.ckpt"))
@@ -893,19 +903,7 @@ impl Trainer {
 
     /// The env settings a policy file records.
     fn env_info(&self) -> EnvInfo {
-        let e = &self.cfg.env;
-        let a = self.env.action_spec();
-        EnvInfo {
-            task: e.task.clone(),
-            action_repeat: e.action_repeat,
-            frame_stack: e.frame_stack,
-            image_size: e.image_size,
-            camera: self.env.task().camera().to_string(),
-            render_every_repeat: e.render_every_repeat,
-            action_low: a.low.clone(),
-            action_high: a.high.clone(),
-            look: self.env.look(),
-        }
+        EnvInfo::of(&self.env)
     }
 
     fn save_best(&self) -> Result<(), TrainError> {

@@ -4,9 +4,10 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::agent::policy_file::{self, EnvInfo};
 use crate::agent::{Agent, parse_device};
 use crate::env::{Env, EnvConfig, ObsMode};
-use crate::render::GlChoice;
+use crate::render::{GlChoice, RenderQuality};
 use crate::report::EvalRow;
 use crate::report::video::Video;
 use crate::train::rundir::{Checkpoint, read_config_file};
@@ -63,14 +64,94 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
     Err(input(format!("{} does not exist", arg.display())))
 }
 
+/// The policy description saved with checkpoint `ck`: a policy file's own, else that of the
+/// `policy.safetensors` beside an `agent.ckpt`. `None` where there is none (older runs). A
+/// policy file beside an agent checkpoint that cannot be read is reported and passed over,
+/// since the agent checkpoint holds the weights.
+pub fn saved_description(ck: &Path) -> Result<Option<serde_json::Value>, TrainError> {
+    let is_policy = ck.file_name().is_some_and(|n| n == "policy.safetensors");
+    let file = if is_policy {
+        ck.to_path_buf()
+    } else {
+        ck.with_file_name("policy.safetensors")
+    };
+    if !is_policy && !file.is_file() {
+        return Ok(None);
+    }
+    match crate::agent::policy_file::read_metadata(&file) {
+        Ok(d) => Ok(d),
+        Err(e) if !is_policy => {
+            eprintln!("warning: {e}; the run's config.toml is not checked against it");
+            Ok(None)
+        }
+        Err(e) => Err(TrainError::Input(format!(
+            "cannot load checkpoint {}: {e}",
+            ck.display()
+        ))),
+    }
+}
+
+/// Where a run's settings leave the look to the machine (`quality = "auto"`), the look its
+/// saved policy was trained in: a run or policy moved to a machine whose automatic choice
+/// differs still sees the frames it learned from.
+pub fn keep_trained_look(env: &mut EnvConfig, desc: Option<&serde_json::Value>) {
+    if env.obs != ObsMode::Pixels || env.quality != RenderQuality::Auto {
+        return;
+    }
+    let saved = desc.and_then(|d| serde_json::from_value(d["env"]["look"].clone()).ok());
+    if let Some(look @ (RenderQuality::Cheap | RenderQuality::Dmc)) = saved {
+        env.quality = look;
+    }
+}
+
+/// Refuses an agent and env built from a run's `config.toml` that differ from what its
+/// checkpoint's saved policy description says (the file edited since the run): the policy
+/// would be run with other settings than it was trained with.
+pub fn check_against_saved(
+    desc: Option<&serde_json::Value>,
+    ck: &Path,
+    run: &Path,
+    agent: &Agent,
+    env: &Env,
+) -> Result<(), TrainError> {
+    let Some(saved) = desc else {
+        return Ok(());
+    };
+    let built = policy_file::describe(agent, Some(&EnvInfo::of(env)));
+    let diff = policy_file::description_differences(saved, &built);
+    if diff.is_empty() {
+        return Ok(());
+    }
+    let shown: Vec<String> = diff
+        .iter()
+        .take(6)
+        .map(|(k, a, b)| format!("{k} is {a} there, {b} here"))
+        .collect();
+    let more = diff.len().saturating_sub(shown.len());
+    Err(TrainError::Input(format!(
+        "{} does not match the policy saved with {}: {}{} (restore config.toml to the run's \
+         settings)",
+        run.join("config.toml").display(),
+        ck.display(),
+        shown.join("; "),
+        if more > 0 {
+            format!("; and {more} more")
+        } else {
+            String::new()
+        }
+    )))
+}
+
 /// The agent of run `run` (built from `cfg`, for `env`) with the weights of checkpoint `ck`:
 /// a whole agent checkpoint, or a policy file (acting weights only, with or without its
-/// metadata, as older runs wrote it).
+/// metadata, as older runs wrote it). Where the checkpoint saved a policy description
+/// (`desc`, from [`saved_description`]), the agent and env must match it.
 pub fn load_agent(
     run: &Path,
     ck: &Path,
     cfg: &TrainConfig,
     env: &Env,
+    desc: Option<&serde_json::Value>,
 ) -> Result<Agent, TrainError> {
     let device = parse_device(&cfg.device).map_err(|e| TrainError::Input(e.to_string()))?;
     let mut agent = Agent::new(
@@ -81,6 +162,7 @@ pub fn load_agent(
         cfg.seed,
     )
     .map_err(|e| TrainError::Input(format!("{}: {e}", run.display())))?;
+    check_against_saved(desc, ck, run, &agent, env)?;
     let loaded = if ck.file_name().is_some_and(|n| n == "policy.safetensors") {
         crate::agent::policy_file::load_weights(&mut agent, ck)
     } else {
@@ -151,9 +233,11 @@ pub fn evaluate(
         )));
     }
     let (run, ck) = locate_checkpoint(arg, which)?;
-    let cfg = read_config_file(&run.join("config.toml"))?;
+    let mut cfg = read_config_file(&run.join("config.toml"))?;
     cfg.validate()
         .map_err(|e| TrainError::Input(format!("{}: {e}", run.join("config.toml").display())))?;
+    let desc = saved_description(&ck)?;
+    keep_trained_look(&mut cfg.env, desc.as_ref());
     let mut env = Env::new(cfg.env.clone())?;
     if video {
         let frames = env.episode_agent_steps() + 1;
@@ -165,7 +249,7 @@ pub fn evaluate(
         )
         .map_err(TrainError::Input)?;
     }
-    let mut agent = load_agent(&run, &ck, &cfg, &env)?;
+    let mut agent = load_agent(&run, &ck, &cfg, &env, desc.as_ref())?;
     let videos = run.join("videos");
     if video {
         std::fs::create_dir_all(&videos).map_err(|e| TrainError::io(&videos, e))?;
@@ -278,8 +362,10 @@ pub fn record(o: &RecordOptions, mut done: impl FnMut(&Recording)) -> Result<(),
             if gl != GlChoice::Auto {
                 cfg.env.gl = gl;
             }
+            let desc = saved_description(&ck)?;
+            keep_trained_look(&mut cfg.env, desc.as_ref());
             let env = Env::new(cfg.env.clone())?;
-            let agent = load_agent(&run, &ck, &cfg, &env)?;
+            let agent = load_agent(&run, &ck, &cfg, &env, desc.as_ref())?;
             let base = |p: &Path| {
                 std::fs::canonicalize(p)
                     .ok()
