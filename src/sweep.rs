@@ -4,8 +4,9 @@
 //! `ddpg-pixels sweep SPEC.toml` expands the spec into runs (tasks x observation modes x every
 //! combination of the axes x seeds), checks each run's configuration up front, and runs them
 //! as `ddpg-pixels train` child processes, `--jobs` at a time. A run whose directory holds a
-//! `summary.json` is complete and skipped; one with a checkpoint (`checkpoints/latest`) is
-//! resumed; any other starts anew. Rerunning the same command after a crash, an interrupt or
+//! `summary.json` is complete and skipped (unless it falls short of the spec's steps, or of
+//! the total its latest checkpoint was extended to); one with a checkpoint
+//! (`checkpoints/latest`) is resumed; any other starts anew. Rerunning the same command after a crash, an interrupt or
 //! a time limit goes on where the sweep stopped.
 //!
 //! # The spec file
@@ -898,7 +899,8 @@ fn resume_args(run: &RunSpec, spec: &SweepSpec) -> Vec<String> {
 /// Where a run stands: complete, resumable or new (see [`RunStatus`]). With `steps` (the
 /// spec's), a finished run that stopped short of them is resumable: the sweep extends it; and
 /// a stopped one whose checkpoint is already at or past them is complete (a resume could not
-/// go on).
+/// go on). Without them the run's own total counts, as its latest checkpoint records it: a
+/// finished run extended by hand and stopped short of its new total is resumable.
 pub fn status(run: &RunSpec, steps: Option<u64>) -> RunStatus {
     let dir = RunDir::unlocked(&run.dir);
     let summary = run.dir.join("summary.json");
@@ -915,12 +917,19 @@ pub fn status(run: &RunSpec, steps: Option<u64>) -> RunStatus {
             .as_ref()
             .and_then(|ck| json_step(ck.join("trainer.json"), "step"))
     };
+    // Without the spec's steps, the run's own: the total its latest checkpoint was going to
+    // (a run extended by hand past an earlier finish is not complete until it gets there).
+    let target = steps.or_else(|| {
+        latest
+            .as_ref()
+            .and_then(|ck| json_step(ck.join("trainer.json"), "steps"))
+    });
     if summary.is_file()
-        && (steps.is_none() || !resumable || json_step(summary.clone(), "steps") >= steps)
+        && (target.is_none() || !resumable || json_step(summary.clone(), "steps") >= target)
     {
         RunStatus::Complete
     } else if resumable {
-        match (steps, at()) {
+        match (target, at()) {
             (Some(s), Some(at)) if at >= s => RunStatus::Complete,
             _ => RunStatus::Resumable,
         }
@@ -1787,6 +1796,26 @@ set = { "agent.n_step" = 3 }
         assert_eq!(status(&run, Some(2000)), RunStatus::Complete);
         assert_eq!(status(&run, Some(1000)), RunStatus::Complete);
         assert_eq!(status(&run, Some(4000)), RunStatus::Resumable);
+        // Finished at 2000, extended by hand to 4000 and stopped at 3000: without the spec's
+        // steps the run's own total counts.
+        fs::write(
+            latest.join("trainer.json"),
+            r#"{"step": 3000, "steps": 4000}"#,
+        )
+        .unwrap();
+        assert_eq!(status(&run, None), RunStatus::Resumable);
+        assert_eq!(status(&run, Some(2000)), RunStatus::Complete);
+        assert_eq!(status(&run, Some(5000)), RunStatus::Resumable);
+        // Its checkpoint at the new total, the summary not yet rewritten: nothing to resume.
+        fs::write(
+            latest.join("trainer.json"),
+            r#"{"step": 4000, "steps": 4000}"#,
+        )
+        .unwrap();
+        assert_eq!(status(&run, None), RunStatus::Complete);
+        fs::write(run.dir.join("summary.json"), r#"{"steps": 4000}"#).unwrap();
+        assert_eq!(status(&run, None), RunStatus::Complete);
+        assert_eq!(status(&run, Some(5000)), RunStatus::Resumable);
     }
 
     /// Existing run directories that the spec does not describe (other settings), or that
