@@ -6,8 +6,8 @@
 //! as `ddpg-pixels train` child processes, `--jobs` at a time. A run whose directory holds a
 //! `summary.json` is complete and skipped (unless it falls short of the spec's steps, or of
 //! the total its latest checkpoint was extended to); one with a checkpoint
-//! (`checkpoints/latest`) is resumed; any other starts anew. Rerunning the same command after a crash, an interrupt or
-//! a time limit goes on where the sweep stopped.
+//! (`checkpoints/latest`) is resumed; any other starts anew. Rerunning the same command after
+//! a crash, an interrupt or a time limit goes on where the sweep stopped.
 //!
 //! # The spec file
 //!
@@ -1839,8 +1839,24 @@ set = { "agent.n_step" = 3 }
         let mut same = planned_config(&runs[0], &spec).unwrap();
         same.threads = 1;
         same.steps = 1000;
+        // The look the spec's `auto` picked, as a run records it.
+        same.env.quality = crate::render::RenderQuality::Cheap;
         write(&runs[0], &same);
         check_existing(&spec, &runs).unwrap();
+        // A spec that names another look does not describe that run.
+        let dmc = parse_spec(
+            "tasks = [\"cartpole_swingup\"]\nseeds = [1, 2]\nobs = [\"state\"]\nsteps = 4000\n\
+             out = \"runs\"\n[set]\n\"agent.batch_size\" = 64\n\"env.quality\" = \"dmc\"\n",
+            tmp.path(),
+        )
+        .unwrap();
+        let e = check_existing(&dmc, &expand(&dmc).unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("env.quality = \"cheap\" there, \"dmc\" in the spec"),
+            "{e}"
+        );
         let mut other = planned_config(&runs[1], &spec).unwrap();
         other.agent.batch_size = 256;
         write(&runs[1], &other);

@@ -1682,6 +1682,9 @@ fn description_differences_name_what_changes_how_the_policy_acts() {
     let d = policy_file::description_differences(&saved, &policy_file::describe(&a, None));
     assert_eq!(d.len(), 1, "{d:?}");
     assert_eq!((d[0].0.as_str(), d[0].2.as_str()), ("env", "null"));
+    // A file saved without env settings records none to compare.
+    let no_env = policy_file::describe(&a, None);
+    assert!(policy_file::description_differences(&no_env, &built).is_empty());
 }
 
 /// A run whose settings leave the look to the machine keeps the look its policy was trained

@@ -1098,7 +1098,8 @@ fn resumes_that_cannot_go_on_leave_the_run_as_it_was() {
 /// A run's config.toml edited away from what its checkpoints' policy files say (a setting
 /// that changes how the policy acts but not the shapes of its weights: the task, the action
 /// repeat) is refused by eval, record and resume, naming the key, and leaves the run as it
-/// was. An edited training hyperparameter is not refused; restored, the run evaluates again.
+/// was. Restored, the run evaluates again; an edited training hyperparameter is not refused
+/// by eval or resume, nor is a resume whose policy file is damaged.
 #[test]
 fn a_config_edited_away_from_its_saved_policy_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
@@ -1114,12 +1115,12 @@ fn a_config_edited_away_from_its_saved_policy_is_refused() {
         (
             "action_repeat = 2\n",
             "action_repeat = 4\n",
-            "env.action_repeat is 2 there, 4 here",
+            "env.action_repeat is 2 in the saved policy, 4 in config.toml",
         ),
         (
             "task = \"cartpole_swingup\"",
             "task = \"cartpole_balance\"",
-            "env.task is \"cartpole_swingup\" there, \"cartpole_balance\" here",
+            "env.task is \"cartpole_swingup\" in the saved policy, \"cartpole_balance\" in config.toml",
         ),
     ] {
         std::fs::write(&p, original.replace(from, to)).unwrap();
@@ -1145,9 +1146,17 @@ fn a_config_edited_away_from_its_saved_policy_is_refused() {
         }
         assert!(!out.exists(), "record wrote videos of a refused policy");
     }
+    std::fs::write(&p, &original).unwrap();
+    assert_exit(
+        &run(&["eval", d, "--episodes", "1"]),
+        0,
+        &["1 episodes, return"],
+    );
+    // A training setting: evaluated, and resumed with it.
+    assert!(original.contains("actor_lr = 0.0003\n"), "{original}");
     std::fs::write(
         &p,
-        original.replace("actor_lr = 0.0003", "actor_lr = 0.001"),
+        original.replace("actor_lr = 0.0003\n", "actor_lr = 0.001\n"),
     )
     .unwrap();
     assert_exit(
@@ -1155,11 +1164,18 @@ fn a_config_edited_away_from_its_saved_policy_is_refused() {
         0,
         &["1 episodes, return"],
     );
-    std::fs::write(&p, &original).unwrap();
+    // The weights of a resume come from agent.ckpt: a damaged policy file beside it is
+    // reported, not a reason to refuse.
+    std::fs::write(
+        dir.join("checkpoints/latest/policy.safetensors"),
+        b"damaged",
+    )
+    .unwrap();
+    let r = run(&["train", "--resume", d, "--steps", "1200", "--quiet"]);
     assert_exit(
-        &run(&["eval", d, "--episodes", "1"]),
+        &r,
         0,
-        &["1 episodes, return"],
+        &["done: 1200 env steps", "is not checked against it"],
     );
 }
 

@@ -77,11 +77,11 @@ impl EnvInfo {
 
 /// Keys of a description that explain rather than define: wording may change between
 /// versions without changing how the policy runs.
-const PROSE_KEYS: [&str; 5] = ["layout", "flatten", "input", "range", "formula"];
+const PROSE_KEYS: [&str; 6] = ["layout", "flatten", "input", "range", "formula", "applies"];
 
 /// Where description `built` (of an agent and env built from a run's settings) departs from
 /// `saved` (a policy file's): one `(key, saved value, built value)` per difference, over the
-/// keys `saved` holds (older files hold fewer). Compared is what decides how the policy acts:
+/// keys `saved` holds (older files hold fewer; one saved without env settings has none). Compared is what decides how the policy acts:
 /// the observation, preprocessing, layers, action size and env settings; not the agent's
 /// training hyperparameters (`agent_config`) nor the prose keys.
 pub fn description_differences(
@@ -99,7 +99,9 @@ pub fn description_differences(
             (Value::Object(s), Some(Value::Object(b))) => {
                 for (k, v) in s {
                     let top = path.is_empty();
+                    // A file saved without env settings has `env: null`: nothing recorded.
                     if (top && ["agent_config", "format", "version"].contains(&k.as_str()))
+                        || (top && k == "env" && v.is_null())
                         || (v.is_string() && PROSE_KEYS.contains(&k.as_str()))
                     {
                         continue;

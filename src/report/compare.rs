@@ -551,8 +551,11 @@ pub fn group_label(cfg: &TrainConfig) -> String {
             continue;
         };
         for (k, v) in &got {
-            // The GL back end changes how frames are made, not what is learned.
-            if name == "env" && k == "gl" {
+            // The GL back end changes how frames are made, not what is learned; a run records
+            // the look the preset's `auto` picked on its machine.
+            if name == "env"
+                && (k == "gl" || (k == "quality" && want.get(k) == Some(&"auto".into())))
+            {
                 continue;
             }
             if want.get(k) != Some(v) {
@@ -903,6 +906,12 @@ mod tests {
         c.threads = 1;
         c.env.gl = GlChoice::Osmesa;
         assert_eq!(group_label(&c), "pixels / default");
+        // The look the preset's `auto` picked, as the run's config.toml records it.
+        c.env.quality = crate::render::RenderQuality::Cheap;
+        assert_eq!(group_label(&c), "pixels / default");
+        let mut dmc = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::Pixels);
+        dmc.env.quality = crate::render::RenderQuality::Dmc;
+        assert_eq!(group_label(&dmc), "pixels / default");
         c.agent.precision = crate::agent::Precision::Fp32;
         c.agent.augment = false;
         assert_eq!(

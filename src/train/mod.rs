@@ -484,11 +484,18 @@ impl Trainer {
         };
         // Load and check everything before the directory is written to: a checkpoint that does
         // not load leaves the run's files as they were.
-        let policy = ck.join("policy.safetensors");
-        let desc = playback::saved_description(&policy)?;
+        // The weights come from agent.ckpt: a policy file beside it that cannot be read is
+        // reported and passed over.
+        let desc = playback::saved_description(&ck.join("agent.ckpt"))?;
         playback::keep_trained_look(&mut cfg.env, desc.as_ref());
         let mut parts = Parts::build(&cfg, quiet, rng)?;
-        playback::check_against_saved(desc.as_ref(), &policy, path, &parts.agent, &parts.env)?;
+        playback::check_against_saved(
+            desc.as_ref(),
+            &ck.join("policy.safetensors"),
+            path,
+            &parts.agent,
+            &parts.env,
+        )?;
         parts
             .agent
             .load(&ck.join("agent.ckpt"))

@@ -122,10 +122,23 @@ pub fn check_against_saved(
     if diff.is_empty() {
         return Ok(());
     }
+    let short = |v: &str| {
+        if v.chars().count() > 60 {
+            format!("{}...", v.chars().take(57).collect::<String>())
+        } else {
+            v.to_string()
+        }
+    };
     let shown: Vec<String> = diff
         .iter()
         .take(6)
-        .map(|(k, a, b)| format!("{k} is {a} there, {b} here"))
+        .map(|(k, a, b)| {
+            format!(
+                "{k} is {} in the saved policy, {} in config.toml",
+                short(a),
+                short(b)
+            )
+        })
         .collect();
     let more = diff.len().saturating_sub(shown.len());
     Err(TrainError::Input(format!(
