@@ -81,9 +81,10 @@ const PROSE_KEYS: [&str; 6] = ["layout", "flatten", "input", "range", "formula",
 
 /// Where description `built` (of an agent and env built from a run's settings) departs from
 /// `saved` (a policy file's): one `(key, saved value, built value)` per difference, over the
-/// keys `saved` holds (older files hold fewer; one saved without env settings has none). Compared is what decides how the policy acts:
-/// the observation, preprocessing, layers, action size and env settings; not the agent's
-/// training hyperparameters (`agent_config`) nor the prose keys.
+/// keys `saved` holds (older files hold fewer; one saved without env settings has none).
+/// Compared is what decides how the policy acts: the observation, preprocessing, layers,
+/// action size and env settings; not the agent's training hyperparameters (`agent_config`)
+/// nor the prose keys.
 pub fn description_differences(
     saved: &serde_json::Value,
     built: &serde_json::Value,
@@ -97,8 +98,8 @@ pub fn description_differences(
         use serde_json::Value;
         match (saved, built) {
             (Value::Object(s), Some(Value::Object(b))) => {
+                let top = path.is_empty();
                 for (k, v) in s {
-                    let top = path.is_empty();
                     // A file saved without env settings has `env: null`: nothing recorded.
                     if (top && ["agent_config", "format", "version"].contains(&k.as_str()))
                         || (top && k == "env" && v.is_null())

@@ -908,14 +908,9 @@ impl Trainer {
         .map_err(|e| TrainError::io(&path, std::io::Error::other(e)))
     }
 
-    /// The env settings a policy file records.
-    fn env_info(&self) -> EnvInfo {
-        EnvInfo::of(&self.env)
-    }
-
     fn save_best(&self) -> Result<(), TrainError> {
         let st = &self.st;
-        let info = self.env_info();
+        let info = EnvInfo::of(&self.env);
         self.dir.save_checkpoint(Checkpoint::Best.name(), |d| {
             self.agent.save(&d.join("agent.ckpt"))?;
             self.agent
@@ -937,7 +932,7 @@ impl Trainer {
         st.replay_rng = rng_hex(&self.rng);
         st.env = Some(self.env.snapshot());
         let save_replay = self.cfg.save_replay;
-        let info = self.env_info();
+        let info = EnvInfo::of(&self.env);
         let (agent, replay, rng) = (&self.agent, &self.replay, &self.rng);
         let path = self.dir.save_checkpoint(Checkpoint::Latest.name(), |d| {
             agent.save(&d.join("agent.ckpt"))?;

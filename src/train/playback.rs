@@ -64,12 +64,18 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
     Err(input(format!("{} does not exist", arg.display())))
 }
 
+/// Whether checkpoint file `ck` is a policy file (acting weights only) rather than an agent
+/// checkpoint.
+fn is_policy_file(ck: &Path) -> bool {
+    ck.file_name().is_some_and(|n| n == "policy.safetensors")
+}
+
 /// The policy description saved with checkpoint `ck`: a policy file's own, else that of the
 /// `policy.safetensors` beside an `agent.ckpt`. `None` where there is none (older runs). A
 /// policy file beside an agent checkpoint that cannot be read is reported and passed over,
 /// since the agent checkpoint holds the weights.
 pub fn saved_description(ck: &Path) -> Result<Option<serde_json::Value>, TrainError> {
-    let is_policy = ck.file_name().is_some_and(|n| n == "policy.safetensors");
+    let is_policy = is_policy_file(ck);
     let file = if is_policy {
         ck.to_path_buf()
     } else {
@@ -78,7 +84,7 @@ pub fn saved_description(ck: &Path) -> Result<Option<serde_json::Value>, TrainEr
     if !is_policy && !file.is_file() {
         return Ok(None);
     }
-    match crate::agent::policy_file::read_metadata(&file) {
+    match policy_file::read_metadata(&file) {
         Ok(d) => Ok(d),
         Err(e) if !is_policy => {
             eprintln!("warning: {e}; the run's config.toml is not checked against it");
@@ -176,8 +182,8 @@ pub fn load_agent(
     )
     .map_err(|e| TrainError::Input(format!("{}: {e}", run.display())))?;
     check_against_saved(desc, ck, run, &agent, env)?;
-    let loaded = if ck.file_name().is_some_and(|n| n == "policy.safetensors") {
-        crate::agent::policy_file::load_weights(&mut agent, ck)
+    let loaded = if is_policy_file(ck) {
+        policy_file::load_weights(&mut agent, ck)
     } else {
         agent.load(ck)
     };
