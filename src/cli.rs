@@ -443,9 +443,12 @@ pub fn record(r: &RecordArgs) -> Result<(), CliError> {
 /// `ddpg-pixels compare` arguments (parsed by clap in `main.rs`).
 #[derive(Debug, Clone, clap::Args)]
 pub struct CompareArgs {
-    /// Run directories.
-    #[arg(required = true)]
+    /// Run directories, or folders of them (such as a sweep's output root).
+    #[arg(required_unless_present = "include")]
     pub runs: Vec<PathBuf>,
+    /// The curves.csv of an earlier compare, whose runs count as ours: each joins the group of its task and setting beside the run directories (with its evaluations only; wall-clock and rates are the run directories'). Repeatable. The report may replace the file it includes (--out its folder): the new curves.csv holds its rows.
+    #[arg(long)]
+    pub include: Vec<PathBuf>,
     /// Env steps at which to report returns (comma-separated).
     #[arg(long, default_value = "50000,100000", value_delimiter = ',')]
     pub at: Vec<u64>,
@@ -474,7 +477,11 @@ pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
         let cfg = read_config_file(&run.join("config.toml"))?;
         loaded.push((run, cfg));
     }
-    let cmp = Comparison::of_runs(loaded)?;
+    let mut saved = Vec::new();
+    for p in &a.include {
+        saved.extend(compare::read_saved_runs(p)?);
+    }
+    let cmp = Comparison::of(loaded, saved)?;
     let mut anchors = Vec::new();
     // The report's own curves.csv may not be one of its inputs: writing it would lose them.
     let own = std::fs::canonicalize(a.out.join("curves.csv")).ok();
@@ -488,6 +495,21 @@ pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
                 "--anchor {} includes {}, which this report would overwrite; pick another --out",
                 p.display(),
                 own.display()
+            )));
+        }
+        // Its rows would be shown twice, as ours and as a saved row.
+        let inc: Vec<_> = a
+            .include
+            .iter()
+            .filter_map(|f| std::fs::canonicalize(f).ok())
+            .collect();
+        if let Some(f) = compare::anchor_files(p)?
+            .iter()
+            .find(|f| std::fs::canonicalize(f).is_ok_and(|f| inc.contains(&f)))
+        {
+            return Err(CliError::Input(format!(
+                "{} is both an --anchor and an --include: give it once",
+                f.display()
             )));
         }
         anchors.extend(compare::read_anchors(p)?);

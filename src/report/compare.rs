@@ -57,6 +57,8 @@ pub struct Comparison {
     pub groups: BTreeMap<String, Group>,
     /// The tasks of the runs.
     pub tasks: BTreeSet<String>,
+    /// How many of the runs are saved ones (`--include`), without a run directory.
+    pub saved: usize,
 }
 
 /// "1 seed", "2 seeds".
@@ -73,7 +75,29 @@ impl Comparison {
     /// (metrics) and summary.json where there is one. With runs of several tasks each group's
     /// label starts with its task, so that no group mixes tasks.
     pub fn of_runs(runs: Vec<(PathBuf, TrainConfig)>) -> Result<Comparison, CompareError> {
-        let tasks: BTreeSet<String> = runs.iter().map(|(_, c)| c.env.task.clone()).collect();
+        Self::of(runs, Vec::new())
+    }
+
+    /// [`Comparison::of_runs`] with `saved` runs (`--include`) beside the run directories: each
+    /// joins the group of its task and setting, without a summary. A saved run that is also a
+    /// run directory (same task, setting, seed and directory name) or that is saved twice is
+    /// an error, as each run counts once.
+    pub fn of(
+        runs: Vec<(PathBuf, TrainConfig)>,
+        saved: Vec<SavedRun>,
+    ) -> Result<Comparison, CompareError> {
+        let tasks: BTreeSet<String> = runs
+            .iter()
+            .map(|(_, c)| c.env.task.clone())
+            .chain(saved.iter().map(|r| r.task.clone()))
+            .collect();
+        let label_of = |task: &str, setting: &str| {
+            if tasks.len() > 1 {
+                format!("{task}: {setting}")
+            } else {
+                setting.to_string()
+            }
+        };
         let mut groups: BTreeMap<String, Group> = BTreeMap::new();
         for (run, cfg) in runs {
             let (rows, unread) = read_eval_rows_counted(&run).map_err(|e| {
@@ -103,11 +127,7 @@ impl Comparison {
                 Err(_) => None,
             };
             let setting = group_label(&cfg);
-            let label = if tasks.len() > 1 {
-                format!("{}: {setting}", cfg.env.task)
-            } else {
-                setting.clone()
-            };
+            let label = label_of(&cfg.env.task, &setting);
             groups
                 .entry(label.clone())
                 .or_insert_with(|| Group {
@@ -119,7 +139,53 @@ impl Comparison {
                 .runs
                 .push((cfg.seed, run, rows, summary));
         }
-        Ok(Comparison { groups, tasks })
+        // Where each saved run came from, by (task, setting, seed, run name).
+        let mut included: BTreeMap<(String, String, u64, String), PathBuf> = BTreeMap::new();
+        for r in saved {
+            let label = label_of(&r.task, &r.setting);
+            let key = (r.task.clone(), r.setting.clone(), r.seed, r.run.clone());
+            let what = format!("run {} ({}: {}, seed {})", r.run, r.task, r.setting, r.seed);
+            if let Some(first) = included.get(&key) {
+                return Err(CompareError::Input(format!(
+                    "{what} is in --include {} and in --include {}: each run counts once",
+                    first.display(),
+                    r.from.display()
+                )));
+            }
+            if let Some(g) = groups.get(&label)
+                && let Some((_, dir, _, _)) = g.runs.iter().find(|(seed, dir, _, _)| {
+                    *seed == r.seed && dir.file_name().is_some_and(|n| *n == *r.run)
+                })
+            {
+                return Err(CompareError::Input(format!(
+                    "{what} of --include {} is also the run directory {}: each run counts \
+                     once (leave it out of one of them)",
+                    r.from.display(),
+                    dir.display()
+                )));
+            }
+            included.insert(key, r.from.clone());
+            groups
+                .entry(label.clone())
+                .or_insert_with(|| Group {
+                    label,
+                    task: r.task.clone(),
+                    setting: r.setting.clone(),
+                    runs: vec![],
+                })
+                .runs
+                .push((r.seed, PathBuf::from(&r.run), r.rows, None));
+        }
+        // Per-seed values are listed by seed, whichever source a run came from.
+        for g in groups.values_mut() {
+            g.runs.sort_by_key(|r| r.0);
+        }
+        let saved = included.len();
+        Ok(Comparison {
+            groups,
+            tasks,
+            saved,
+        })
     }
 
     /// The markdown report: per group, the scores at each step of `at` and the runs' mean
@@ -172,6 +238,18 @@ impl Comparison {
         if let Some(rows) = rows {
             md.push_str(&format!(
                 " {rows}: the anchor CSV's seeds at the same env step, by the runs' rule."
+            ));
+        }
+        if self.saved > 0 {
+            let runs = if self.saved == 1 {
+                "One run is".to_string()
+            } else {
+                format!("{} runs are", self.saved)
+            };
+            md.push_str(&format!(
+                " {runs} included from an earlier compare's curves.csv (`--include`): their \
+                 evaluations count in their groups; the wall-clock, rates and memory are those \
+                 of the run directories alone."
             ));
         }
         md.push('\n');
@@ -439,8 +517,11 @@ pub fn write_report(
             .map_err(CompareError::Output)?;
         pngs.push(png);
     }
-    std::fs::write(out.join("compare.md"), &md)?;
-    std::fs::write(out.join("curves.csv"), cmp.curves_csv())?;
+    // Through a temporary file and a rename: the curves.csv replaced may be an `--include`.
+    for (name, text) in [("compare.md", md.clone()), ("curves.csv", cmp.curves_csv())] {
+        crate::train::rundir::write_atomic(&out.join(name), text.as_bytes())
+            .map_err(|e| CompareError::Output(e.to_string()))?;
+    }
     Ok(Report { markdown: md, pngs })
 }
 
@@ -889,6 +970,140 @@ fn read_anchor_csv(path: &Path) -> Result<Vec<Anchor>, CompareError> {
         .collect())
 }
 
+/// One run's evaluations as the `curves.csv` of an earlier `compare` saved them (`compare
+/// --include`): a run whose directory may be gone, counted as ours beside the run directories.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SavedRun {
+    /// The task (the `task` column).
+    pub task: String,
+    /// What was trained, without the task (the `group` column, "TASK: " removed).
+    pub setting: String,
+    /// The `seed` column.
+    pub seed: u64,
+    /// The run directory's name (the `run` column).
+    pub run: String,
+    /// Its evaluations by env step. Only the step, mean and std are saved: the other fields
+    /// are the mean (lowest, highest), 0 episodes and 0 s, and no report reads them.
+    pub rows: Vec<EvalRow>,
+    /// The file it was read from.
+    pub from: PathBuf,
+}
+
+/// Reads the runs of `path`, the `curves.csv` of an earlier `compare` (columns group, seed,
+/// run, env_step, eval_return_mean, task, and eval_return_std where it has one). A row that
+/// does not read, a task this program does not have and a run with two rows at one step are
+/// errors: an included result is never shown from part of its file.
+pub fn read_saved_runs(path: &Path) -> Result<Vec<SavedRun>, CompareError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        CompareError::Input(format!("cannot read --include {}: {e}", path.display()))
+    })?;
+    let mut lines = text.lines();
+    let header = csv_fields(lines.next().unwrap_or(""));
+    let col = |n: &str| header.iter().position(|h| h.trim() == n);
+    let need = [
+        "group",
+        "seed",
+        "run",
+        "env_step",
+        "eval_return_mean",
+        "task",
+    ];
+    let missing: Vec<&str> = need.iter().copied().filter(|n| col(n).is_none()).collect();
+    if !missing.is_empty() {
+        return Err(CompareError::Input(format!(
+            "--include {}: no column {} (it takes the curves.csv that compare writes; one \
+             without a task column can stand beside runs as --anchor)",
+            path.display(),
+            missing.join(", ")
+        )));
+    }
+    let [cg, cs, cr, ce, cm, ct] = need.map(|n| col(n).unwrap_or_default());
+    let csd = col("eval_return_std");
+    let known = crate::env::task::task_names();
+    let mut runs: Vec<SavedRun> = Vec::new();
+    for (i, l) in lines.enumerate() {
+        if l.trim().is_empty() {
+            continue;
+        }
+        let f = csv_fields(l);
+        let bad = |what: String| {
+            CompareError::Input(format!(
+                "--include {} line {}: {what} in '{l}'",
+                path.display(),
+                i + 2
+            ))
+        };
+        let field = |c: usize, name: &str| {
+            f.get(c)
+                .map(|v| v.trim())
+                .filter(|v| !v.is_empty())
+                .ok_or_else(|| bad(format!("no {name}")))
+        };
+        let number = |c: usize, name: &str| {
+            let v = field(c, name)?;
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| bad(format!("{name} '{v}' is not a finite number")))
+        };
+        let task = field(ct, "task")?;
+        if !known.contains(&task) {
+            return Err(bad(format!("task '{task}' is not one of this program's")));
+        }
+        let group = field(cg, "group")?;
+        let setting = group.strip_prefix(&format!("{task}: ")).unwrap_or(group);
+        let seed = field(cs, "seed")?;
+        let seed: u64 = seed
+            .parse()
+            .map_err(|_| bad(format!("seed '{seed}' is not a whole number")))?;
+        let run = field(cr, "run")?;
+        let step = field(ce, "env_step")?;
+        let step: u64 = step
+            .parse()
+            .map_err(|_| bad(format!("env_step '{step}' is not a whole number")))?;
+        let mean = number(cm, "eval_return_mean")?;
+        let std = match csd {
+            Some(c) => number(c, "eval_return_std")?,
+            None => 0.0,
+        };
+        let row = EvalRow {
+            step,
+            mean,
+            std,
+            min: mean,
+            max: mean,
+            episodes: 0,
+            wall: 0.0,
+        };
+        let same =
+            |r: &SavedRun| r.task == task && r.setting == setting && r.seed == seed && r.run == run;
+        match runs.iter_mut().find(|r| same(r)) {
+            Some(r) if r.rows.iter().any(|e| e.step == step) => {
+                return Err(bad(format!("a second row of run {run} at env step {step}")));
+            }
+            Some(r) => r.rows.push(row),
+            None => runs.push(SavedRun {
+                task: task.to_string(),
+                setting: setting.to_string(),
+                seed,
+                run: run.to_string(),
+                rows: vec![row],
+                from: path.to_path_buf(),
+            }),
+        }
+    }
+    if runs.is_empty() {
+        return Err(CompareError::Input(format!(
+            "--include {}: no rows",
+            path.display()
+        )));
+    }
+    for r in &mut runs {
+        r.rows.sort_by_key(|e| e.step);
+    }
+    Ok(runs)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1118,6 +1333,7 @@ mod tests {
                 .filter(|(_, g)| g.task == "walker_walk")
                 .collect(),
             tasks: ["walker_walk".to_string()].into(),
+            saved: 0,
         };
         let md = one.markdown(&[100_000], &[]);
         assert!(
@@ -1209,6 +1425,7 @@ mod tests {
             runs: vec![root.clone()],
             at: vec![10_000, 100_000],
             anchor: vec![],
+            include: vec![],
             out: out.clone(),
         })
         .unwrap();
@@ -1244,6 +1461,7 @@ mod tests {
             runs: vec![runs[3].clone()],
             at: vec![10_000, 100_000],
             anchor: vec![out.join("curves.csv")],
+            include: vec![],
             out: out2.clone(),
         })
         .unwrap();
@@ -1322,6 +1540,7 @@ mod tests {
             runs: vec![root],
             at: vec![100_000],
             anchor: vec![anchors.clone()],
+            include: vec![],
             out: out.clone(),
         })
         .unwrap();
@@ -1399,5 +1618,185 @@ mod tests {
         let empty = tmp.path().join("empty");
         std::fs::create_dir_all(&empty).unwrap();
         assert!(matches!(read_anchors(&empty), Err(CompareError::Input(_))));
+    }
+
+    /// `--include`: the runs of an earlier compare's curves.csv join the groups of their task
+    /// and setting beside run directories, bring their tasks, count once, and the report can
+    /// replace the file it included without losing a row.
+    #[test]
+    fn included_runs_join_their_groups() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path();
+        let c1 = fake_task_run(
+            root,
+            "c1",
+            "cartpole_swingup",
+            ObsMode::Pixels,
+            1,
+            &[(50_000, 300.0), (100_000, 600.0)],
+        );
+        let w1 = fake_task_run(
+            root,
+            "w1",
+            "walker_walk",
+            ObsMode::State,
+            1,
+            &[(100_000, 900.0)],
+        );
+        let c2 = fake_task_run(
+            root,
+            "c2",
+            "cartpole_swingup",
+            ObsMode::Pixels,
+            2,
+            &[(50_000, 500.0), (100_000, 800.0)],
+        );
+        let args =
+            |runs: Vec<PathBuf>, include: Vec<PathBuf>, out: &Path| crate::cli::CompareArgs {
+                runs,
+                at: vec![50_000, 100_000],
+                anchor: vec![],
+                include,
+                out: out.to_path_buf(),
+            };
+        let first = root.join("first");
+        crate::cli::compare(&args(vec![c1.clone(), w1.clone()], vec![], &first)).unwrap();
+        let saved_csv = first.join("curves.csv");
+        let saved = read_saved_runs(&saved_csv).unwrap();
+        assert_eq!(saved.len(), 2, "{saved:?}");
+        assert_eq!(
+            (
+                saved[0].task.as_str(),
+                saved[0].setting.as_str(),
+                saved[0].seed
+            ),
+            ("cartpole_swingup", "pixels / default", 1)
+        );
+        assert_eq!(saved[0].run, "c1");
+        let steps: Vec<(u64, f64)> = saved[0].rows.iter().map(|r| (r.step, r.mean)).collect();
+        assert_eq!(steps, [(50_000, 300.0), (100_000, 600.0)]);
+        assert_eq!(saved[0].rows[0].std, 1.0);
+
+        // One new run of cartpole beside the saved ones: cartpole's pixel group has both seeds,
+        // walker (no run directory) is a task of the report.
+        let second = root.join("second");
+        crate::cli::compare(&args(vec![c2.clone()], vec![saved_csv.clone()], &second)).unwrap();
+        let md = std::fs::read_to_string(second.join("compare.md")).unwrap();
+        let line = |md: &str, start: &str| {
+            md.lines()
+                .find(|l| l.starts_with(start))
+                .unwrap_or_else(|| panic!("no line {start}: {md}"))
+                .to_string()
+        };
+        assert!(md.starts_with("### Return at 50k"), "{md}");
+        assert_eq!(
+            line(&md, "| cartpole_swingup |"),
+            "| cartpole_swingup | 400 ± 141 (2) | - |"
+        );
+        assert_eq!(line(&md, "| walker_walk |"), "| walker_walk | - | - |");
+        let at100k = &md[md.find("### Return at 100k").unwrap()..];
+        assert_eq!(
+            line(at100k, "| walker_walk |"),
+            "| walker_walk | - | 900 (1) |"
+        );
+        let (cart, walker) = md.split_at(md.find("### walker_walk").unwrap());
+        let row = line(cart, "| pixels / default |");
+        assert!(
+            row.starts_with("| pixels / default | 2 | 400 ± 141 (300, 500) |")
+                && row.contains("| 700 ± 141 (600, 800) |"),
+            "{row}"
+        );
+        // The wall-clock is c2's alone (its fake run has no summary, so none at all).
+        assert!(row.ends_with("| - | - | - | - |"), "{row}");
+        assert!(
+            line(walker, "| state / default |").starts_with("| state / default | 1 | - | - | 900"),
+            "{md}"
+        );
+        assert!(
+            md.contains("2 runs are included from an earlier compare"),
+            "{md}"
+        );
+        assert!(second.join("compare_walker_walk.png").is_file());
+        let csv = std::fs::read_to_string(second.join("curves.csv")).unwrap();
+        let rows = |csv: &str| {
+            let mut v: Vec<String> = csv.lines().skip(1).map(str::to_string).collect();
+            v.sort();
+            v
+        };
+        assert_eq!(rows(&csv).len(), 5, "{csv}");
+        assert!(
+            csv.contains(
+                "cartpole_swingup: pixels / default,1,c1,100000,600.000,1.000,cartpole_swingup\n"
+            ),
+            "{csv}"
+        );
+
+        // Included into its own folder, the report replaces the file with the same rows.
+        let only = args(vec![], vec![second.join("curves.csv")], &second);
+        crate::cli::compare(&only).unwrap();
+        let again = std::fs::read_to_string(second.join("curves.csv")).unwrap();
+        assert_eq!(rows(&again), rows(&csv));
+        assert!(!second.join("curves.tmp~").exists());
+
+        // Each run counts once: saved twice, or saved and given as its run directory.
+        let twice = args(
+            vec![],
+            vec![saved_csv.clone(), second.join("curves.csv")],
+            &root.join("x"),
+        );
+        let e = crate::cli::compare(&twice).unwrap_err().to_string();
+        assert!(
+            e.contains("run c1 (cartpole_swingup: pixels / default, seed 1)"),
+            "{e}"
+        );
+        assert!(e.contains("each run counts once"), "{e}");
+        let both = args(vec![c1.clone()], vec![saved_csv.clone()], &root.join("x"));
+        let e = crate::cli::compare(&both).unwrap_err().to_string();
+        assert!(e.contains("is also the run directory"), "{e}");
+        let mut dup = args(vec![c2.clone()], vec![saved_csv.clone()], &root.join("x"));
+        dup.anchor = vec![first.clone()];
+        let e = crate::cli::compare(&dup).unwrap_err().to_string();
+        assert!(e.contains("is both an --anchor and an --include"), "{e}");
+        assert!(!root.join("x").exists(), "nothing is written on bad input");
+
+        // Files that are not a compare's curves.csv, or rows that do not read, are refused.
+        let bad = root.join("bad.csv");
+        let head = "group,seed,run,env_step,eval_return_mean,eval_return_std,task\n";
+        for (text, what) in [
+            (
+                "group,seed,run,env_step,eval_return_mean\npixels / default,1,r,1000,5\n"
+                    .to_string(),
+                "no column task",
+            ),
+            (
+                format!("{head}pixels / default,one,r,1000,5,0,cartpole_swingup\n"),
+                "seed 'one'",
+            ),
+            (
+                format!("{head}pixels / default,1,r,1000,x,0,cartpole_swingup\n"),
+                "'x' is not a finite",
+            ),
+            (
+                format!("{head}pixels / default,1,r,1000,5,0,humanoid_run\n"),
+                "'humanoid_run'",
+            ),
+            (
+                format!("{head}pixels / default,1,,1000,5,0,cartpole_swingup\n"),
+                "no run",
+            ),
+            (
+                format!(
+                    "{head}pixels / default,1,r,1000,5,0,cartpole_swingup\n\
+                     pixels / default,1,r,1000,6,0,cartpole_swingup\n"
+                ),
+                "a second row of run r at env step 1000",
+            ),
+            (head.to_string(), "no rows"),
+        ] {
+            std::fs::write(&bad, &text).unwrap();
+            let e = read_saved_runs(&bad).unwrap_err().to_string();
+            assert!(e.contains(what), "{text}: {e}");
+        }
+        assert!(read_saved_runs(&root.join("none.csv")).is_err());
     }
 }
