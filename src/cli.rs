@@ -477,19 +477,31 @@ pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
         let cfg = read_config_file(&run.join("config.toml"))?;
         loaded.push((run, cfg));
     }
+    // The included files by their real paths: one given twice would count its runs twice.
+    let mut included: Vec<PathBuf> = Vec::new();
     let mut saved = Vec::new();
     for p in &a.include {
+        let real = std::fs::canonicalize(p).unwrap_or_else(|_| p.clone());
+        if included.contains(&real) {
+            return Err(CliError::Input(format!(
+                "--include {} is given twice: each run counts once",
+                p.display()
+            )));
+        }
         saved.extend(compare::read_saved_runs(p)?);
+        included.push(real);
     }
     let cmp = Comparison::of(loaded, saved)?;
     let mut anchors = Vec::new();
     // The report's own curves.csv may not be one of its inputs: writing it would lose them.
     let own = std::fs::canonicalize(a.out.join("curves.csv")).ok();
     for p in &a.anchor {
+        let files: Vec<PathBuf> = compare::anchor_files(p)?
+            .iter()
+            .map(|f| std::fs::canonicalize(f).unwrap_or_else(|_| f.clone()))
+            .collect();
         if let Some(own) = &own
-            && compare::anchor_files(p)?
-                .iter()
-                .any(|f| std::fs::canonicalize(f).ok().as_ref() == Some(own))
+            && files.contains(own)
         {
             return Err(CliError::Input(format!(
                 "--anchor {} includes {}, which this report would overwrite; pick another --out",
@@ -498,15 +510,7 @@ pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
             )));
         }
         // Its rows would be shown twice, as ours and as a saved row.
-        let inc: Vec<_> = a
-            .include
-            .iter()
-            .filter_map(|f| std::fs::canonicalize(f).ok())
-            .collect();
-        if let Some(f) = compare::anchor_files(p)?
-            .iter()
-            .find(|f| std::fs::canonicalize(f).is_ok_and(|f| inc.contains(&f)))
-        {
+        if let Some(f) = files.iter().find(|f| included.contains(f)) {
             return Err(CliError::Input(format!(
                 "{} is both an --anchor and an --include: give it once",
                 f.display()

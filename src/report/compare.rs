@@ -139,27 +139,39 @@ impl Comparison {
                 .runs
                 .push((cfg.seed, run, rows, summary));
         }
-        // Where each saved run came from, by (task, setting, seed, run name).
+        // Where each saved run came from, by (task, setting, seed, run name). One file may hold
+        // two runs of one name (run directories of one name in two folders); two files may not.
         let mut included: BTreeMap<(String, String, u64, String), PathBuf> = BTreeMap::new();
+        let n_saved = saved.len();
+        // The run directories' (label, seed, name, path).
+        let dirs: Vec<(String, u64, String, PathBuf)> = groups
+            .values()
+            .flat_map(|g| {
+                g.runs
+                    .iter()
+                    .map(|(seed, dir, _, _)| (g.label.clone(), *seed, run_name(dir), dir.clone()))
+            })
+            .collect();
         for r in saved {
             let label = label_of(&r.task, &r.setting);
             let key = (r.task.clone(), r.setting.clone(), r.seed, r.run.clone());
             let what = format!("run {} ({}: {}, seed {})", r.run, r.task, r.setting, r.seed);
-            if let Some(first) = included.get(&key) {
+            let matched = "runs are matched by task, setting, seed and run directory name, and \
+                           each counts once";
+            if let Some(first) = included.get(&key).filter(|f| **f != r.from) {
                 return Err(CompareError::Input(format!(
-                    "{what} is in --include {} and in --include {}: each run counts once",
+                    "{what} is in --include {} and in --include {}: {matched}; give one of them",
                     first.display(),
                     r.from.display()
                 )));
             }
-            if let Some(g) = groups.get(&label)
-                && let Some((_, dir, _, _)) = g.runs.iter().find(|(seed, dir, _, _)| {
-                    *seed == r.seed && dir.file_name().is_some_and(|n| *n == *r.run)
-                })
-            {
+            let live = dirs
+                .iter()
+                .find(|(l, seed, name, _)| *l == label && *seed == r.seed && *name == r.run);
+            if let Some((_, _, _, dir)) = live {
                 return Err(CompareError::Input(format!(
-                    "{what} of --include {} is also the run directory {}: each run counts \
-                     once (leave it out of one of them)",
+                    "{what} of --include {} is also the run directory {}: {matched}; give \
+                     either the run directory or the --include",
                     r.from.display(),
                     dir.display()
                 )));
@@ -180,11 +192,10 @@ impl Comparison {
         for g in groups.values_mut() {
             g.runs.sort_by_key(|r| r.0);
         }
-        let saved = included.len();
         Ok(Comparison {
             groups,
             tasks,
-            saved,
+            saved: n_saved,
         })
     }
 
@@ -418,11 +429,8 @@ impl Comparison {
             String::from("group,seed,run,env_step,eval_return_mean,eval_return_std,task\n");
         for g in self.groups.values() {
             for (seed, dir, rows, _) in &g.runs {
+                let run = run_name(dir);
                 for r in rows {
-                    let run = dir
-                        .file_name()
-                        .map(|n| n.to_string_lossy().into_owned())
-                        .unwrap_or_default();
                     csv.push_str(&format!(
                         "{},{seed},{},{},{:.3},{:.3},{}\n",
                         csv_field(&g.label),
@@ -518,11 +526,24 @@ pub fn write_report(
         pngs.push(png);
     }
     // Through a temporary file and a rename: the curves.csv replaced may be an `--include`.
-    for (name, text) in [("compare.md", md.clone()), ("curves.csv", cmp.curves_csv())] {
+    let csv = cmp.curves_csv();
+    for (name, text) in [("compare.md", md.as_str()), ("curves.csv", csv.as_str())] {
         crate::train::rundir::write_atomic(&out.join(name), text.as_bytes())
             .map_err(|e| CompareError::Output(e.to_string()))?;
     }
     Ok(Report { markdown: md, pngs })
+}
+
+/// A run's name in `curves.csv`: its directory's name (of the absolute path for `.` or `..`).
+fn run_name(dir: &Path) -> String {
+    dir.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .or_else(|| {
+            std::fs::canonicalize(dir)
+                .ok()
+                .and_then(|d| d.file_name().map(|n| n.to_string_lossy().into_owned()))
+        })
+        .unwrap_or_else(|| dir.display().to_string())
 }
 
 /// The run directories of `compare`'s arguments: a run directory (it has a config.toml) as is;
@@ -1010,10 +1031,23 @@ pub fn read_saved_runs(path: &Path) -> Result<Vec<SavedRun>, CompareError> {
     ];
     let missing: Vec<&str> = need.iter().copied().filter(|n| col(n).is_none()).collect();
     if !missing.is_empty() {
+        let hint = if ["agent", "frame", "episode_reward"]
+            .iter()
+            .all(|n| col(n).is_some())
+        {
+            "published curves stand beside the runs as --anchor"
+        } else {
+            "it takes the curves.csv that compare writes; one without a task column can stand \
+             beside the runs as --anchor"
+        };
         return Err(CompareError::Input(format!(
-            "--include {}: no column {} (it takes the curves.csv that compare writes; one \
-             without a task column can stand beside runs as --anchor)",
+            "--include {}: no {} {} ({hint})",
             path.display(),
+            if missing.len() == 1 {
+                "column"
+            } else {
+                "columns"
+            },
             missing.join(", ")
         )));
     }
@@ -1057,6 +1091,9 @@ pub fn read_saved_runs(path: &Path) -> Result<Vec<SavedRun>, CompareError> {
             .parse()
             .map_err(|_| bad(format!("seed '{seed}' is not a whole number")))?;
         let run = field(cr, "run")?;
+        if run.contains(['/', '\\']) || run == "." || run == ".." {
+            return Err(bad(format!("run '{run}' is not a run directory's name")));
+        }
         let step = field(ce, "env_step")?;
         let step: u64 = step
             .parse()
@@ -1075,9 +1112,11 @@ pub fn read_saved_runs(path: &Path) -> Result<Vec<SavedRun>, CompareError> {
             episodes: 0,
             wall: 0.0,
         };
+        // A run's rows are written together: rows of the same name after another run's are a
+        // second run of that name (run directories of one name in two folders).
         let same =
             |r: &SavedRun| r.task == task && r.setting == setting && r.seed == seed && r.run == run;
-        match runs.iter_mut().find(|r| same(r)) {
+        match runs.last_mut().filter(|r| same(r)) {
             Some(r) if r.rows.iter().any(|e| e.step == step) => {
                 return Err(bad(format!("a second row of run {run} at env step {step}")));
             }
@@ -1659,6 +1698,16 @@ mod tests {
                 include,
                 out: out.to_path_buf(),
             };
+        std::fs::write(
+            c2.join("summary.json"),
+            serde_json::json!({"steps": 100_000, "updates": 1000, "wall_seconds": 1234.0,
+                "env_steps_per_second": 50.0, "updates_per_second": 2.0,
+                "peak_rss_bytes": 2_000_000_000u64, "final_eval": 800.0, "best_eval": 800.0,
+                "timers": {"env": 0.0, "act": 0.0, "replay": 0.0, "update": 0.0, "eval": 0.0,
+                    "io": 0.0}, "device": "cpu", "gl": null})
+            .to_string(),
+        )
+        .unwrap();
         let first = root.join("first");
         crate::cli::compare(&args(vec![c1.clone(), w1.clone()], vec![], &first)).unwrap();
         let saved_csv = first.join("curves.csv");
@@ -1706,8 +1755,8 @@ mod tests {
                 && row.contains("| 700 ± 141 (600, 800) |"),
             "{row}"
         );
-        // The wall-clock is c2's alone (its fake run has no summary, so none at all).
-        assert!(row.ends_with("| - | - | - | - |"), "{row}");
+        // The wall-clock, rates and memory are c2's alone: c1 has none.
+        assert!(row.ends_with("| 1234 | 50 | 2.0 | 2.00 |"), "{row}");
         assert!(
             line(walker, "| state / default |").starts_with("| state / default | 1 | - | - | 900"),
             "{md}"
@@ -1746,10 +1795,20 @@ mod tests {
         );
         let e = crate::cli::compare(&twice).unwrap_err().to_string();
         assert!(
-            e.contains("run c1 (cartpole_swingup: pixels / default, seed 1)"),
+            e.contains("run c1 (cartpole_swingup: pixels / default, seed 1) is in --include"),
             "{e}"
         );
-        assert!(e.contains("each run counts once"), "{e}");
+        assert!(
+            e.contains("and in --include") && e.contains("each counts once"),
+            "{e}"
+        );
+        let same = args(
+            vec![],
+            vec![saved_csv.clone(), saved_csv.clone()],
+            &root.join("x"),
+        );
+        let e = crate::cli::compare(&same).unwrap_err().to_string();
+        assert!(e.contains("is given twice"), "{e}");
         let both = args(vec![c1.clone()], vec![saved_csv.clone()], &root.join("x"));
         let e = crate::cli::compare(&both).unwrap_err().to_string();
         assert!(e.contains("is also the run directory"), "{e}");
@@ -1758,6 +1817,47 @@ mod tests {
         let e = crate::cli::compare(&dup).unwrap_err().to_string();
         assert!(e.contains("is both an --anchor and an --include"), "{e}");
         assert!(!root.join("x").exists(), "nothing is written on bad input");
+
+        // A single-task file (labels without the task) beside another task's run gets the
+        // task in its label; a multi-task file alone reads as one task, without headings.
+        let plain = root.join("plain.csv");
+        std::fs::write(
+            &plain,
+            "group,seed,run,env_step,eval_return_mean,eval_return_std,task\n\
+             \"state / default (agent.augment=false, agent.precision=fp32)\",4,w4,100000,\
+             400,2,walker_walk\n",
+        )
+        .unwrap();
+        let mixed = root.join("mixed");
+        crate::cli::compare(&args(vec![c2.clone()], vec![plain.clone()], &mixed)).unwrap();
+        let csv = std::fs::read_to_string(mixed.join("curves.csv")).unwrap();
+        assert!(
+            csv.contains(
+                "\"walker_walk: state / default (agent.augment=false, agent.precision=fp32)\",4,\
+                 w4,100000,400.000,2.000,walker_walk\n"
+            ),
+            "{csv}"
+        );
+        let alone = root.join("alone");
+        let cart_only = root.join("cart.csv");
+        std::fs::write(
+            &cart_only,
+            "group,seed,run,env_step,eval_return_mean,eval_return_std,task\n\
+             cartpole_swingup: pixels / default,3,r,100000,650,1,cartpole_swingup\n\
+             cartpole_swingup: pixels / default,3,q,100000,550,1,cartpole_swingup\n\
+             cartpole_swingup: pixels / default,3,r,50000,250,1,cartpole_swingup\n",
+        )
+        .unwrap();
+        // Rows of one name after another run's are a second run of that name.
+        assert_eq!(read_saved_runs(&cart_only).unwrap().len(), 3);
+        crate::cli::compare(&args(vec![], vec![cart_only.clone()], &alone)).unwrap();
+        let md = std::fs::read_to_string(alone.join("compare.md")).unwrap();
+        assert!(!md.contains("###"), "{md}");
+        assert!(
+            line(&md, "| pixels / default |").contains("| 3 | 250 (250) |"),
+            "{md}"
+        );
+        assert!(md.contains("3 runs are included"), "{md}");
 
         // Files that are not a compare's curves.csv, or rows that do not read, are refused.
         let bad = root.join("bad.csv");
@@ -1783,6 +1883,14 @@ mod tests {
             (
                 format!("{head}pixels / default,1,,1000,5,0,cartpole_swingup\n"),
                 "no run",
+            ),
+            (
+                format!("{head}pixels / default,1,a/b,1000,5,0,cartpole_swingup\n"),
+                "run 'a/b' is not a run directory's name",
+            ),
+            (
+                "agent,frame,episode_reward\nDrQ-v2,1000,5\n".to_string(),
+                "published curves stand beside the runs as --anchor",
             ),
             (
                 format!(
