@@ -13,7 +13,7 @@ pub fn encode(bytes: &[u8]) -> String {
 /// The bytes of hex text written by [`encode`]; an error for an odd length or a pair that is
 /// not a hex number.
 pub fn decode(s: &str) -> Result<Vec<u8>, String> {
-    if s.len() % 2 != 0 {
+    if !s.len().is_multiple_of(2) {
         return Err("odd hex length".into());
     }
     s.as_bytes()

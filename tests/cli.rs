@@ -599,7 +599,7 @@ fn sigint_case(signal: i32, extra: &[&str]) {
     )
     .unwrap();
     let saved = st["step"].as_u64().unwrap();
-    assert!(saved >= 1000 && saved % 2 == 0, "saved at {saved}");
+    assert!(saved >= 1000 && saved.is_multiple_of(2), "saved at {saved}");
     assert!(dir.join("checkpoints/latest/replay.bin").is_file());
     let target = saved + 400;
     let o = run(&[
@@ -1521,7 +1521,10 @@ fn trace_writes_the_states_the_env_goes_through() {
     assert!(actions.iter().flatten().all(|a| (-1.0..=1.0).contains(a)));
     assert_eq!(tr["frame_steps"], serde_json::json!([0, 30]));
     let ngeom = tr["model"]["geom_pos"].as_array().unwrap().len();
-    assert!(ngeom > 0 && ngeom % 3 == 0, "geom_pos has {ngeom} numbers");
+    assert!(
+        ngeom > 0 && ngeom.is_multiple_of(3),
+        "geom_pos has {ngeom} numbers"
+    );
 
     // The same env, stepped with the recorded actions, goes through the recorded states.
     let mut env = Env::new(EnvConfig {

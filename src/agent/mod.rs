@@ -510,7 +510,7 @@ impl Agent {
     /// divide it and be of the agent's kind (`what` names the caller in the error).
     fn obs_count(&self, obs: ObsRef, what: &str) -> Result<usize, AgentError> {
         let m = self.obs.numel();
-        if !obs.is_kind_of(self.obs) || obs.is_empty() || obs.len() % m != 0 {
+        if !obs.is_kind_of(self.obs) || obs.is_empty() || !obs.len().is_multiple_of(m) {
             return Err(AgentError::Shape(format!(
                 "{what}: expected {} observations of {m} numbers each, got {} {} numbers",
                 self.obs.kind_name(),
@@ -671,7 +671,7 @@ impl Agent {
         step: u64,
         fetch_stats: bool,
     ) -> Result<UpdateStats, AgentError> {
-        let actor_turn = (self.updates + 1) % self.cfg.policy_delay == 0;
+        let actor_turn = (self.updates + 1).is_multiple_of(self.cfg.policy_delay);
         let parts = UpdateParts {
             critic: true,
             actor: actor_turn,

@@ -486,7 +486,7 @@ pub struct Report {
 
 /// A step count as the tables write it: `100k` for whole thousands, else the number.
 pub fn step_label(step: u64) -> String {
-    if step >= 1000 && step % 1000 == 0 {
+    if step >= 1000 && step.is_multiple_of(1000) {
         format!("{}k", step / 1000)
     } else {
         step.to_string()

@@ -147,14 +147,14 @@ impl MetricsWriter {
     /// and JSONL files hold the same numbers).
     fn tb_scalar(&mut self, tag: &str, step: i64, value: f64) {
         let Some(tb) = &mut self.tb else { return };
-        if let Err(e) = tb.scalar(tag, step, value as f32) {
-            if !self.tb_warned {
-                eprintln!(
-                    "warning: cannot write TensorBoard events to {}: {e} (further failures are not reported)",
-                    tb.path().display()
-                );
-                self.tb_warned = true;
-            }
+        if let Err(e) = tb.scalar(tag, step, value as f32)
+            && !self.tb_warned
+        {
+            eprintln!(
+                "warning: cannot write TensorBoard events to {}: {e} (further failures are not reported)",
+                tb.path().display()
+            );
+            self.tb_warned = true;
         }
     }
 

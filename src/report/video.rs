@@ -68,10 +68,10 @@ impl Video {
     /// Writes to a temporary name first, so a failed write leaves no half file behind.
     pub fn save(&self, stem: &Path) -> io::Result<Vec<PathBuf>> {
         let mut written = vec![self.save_gif(&stem.with_extension("gif"))?];
-        if ffmpeg_available() {
-            if let Ok(p) = self.save_mp4(&stem.with_extension("mp4")) {
-                written.push(p);
-            }
+        if ffmpeg_available()
+            && let Ok(p) = self.save_mp4(&stem.with_extension("mp4"))
+        {
+            written.push(p);
         }
         Ok(written)
     }

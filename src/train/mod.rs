@@ -724,10 +724,10 @@ impl Trainer {
     /// The updates of one agent step (`step`: env steps before it), once warm-up is over and
     /// the replay holds a batch.
     fn learn(&mut self, step: u64) -> Result<(), TrainError> {
-        if let Some(n) = self.share.as_mut().and_then(|s| s.poll()) {
-            if n as i32 != tch::get_num_threads() {
-                tch::set_num_threads(n as i32);
-            }
+        if let Some(n) = self.share.as_mut().and_then(|s| s.poll())
+            && n as i32 != tch::get_num_threads()
+        {
+            tch::set_num_threads(n as i32);
         }
         if step < self.cfg.agent.warmup_steps || self.replay.len() < self.cfg.agent.batch_size {
             return Ok(());

@@ -238,7 +238,7 @@ impl Trainer {
             self.st.timers.env += s.env_s;
             let updates = self.st.updates;
             self.learn(step)?;
-            if self.st.updates > updates && (self.st.agent_steps + 1) % sync_every == 0 {
+            if self.st.updates > updates && (self.st.agent_steps + 1).is_multiple_of(sync_every) {
                 // A send fails only if the actor is gone; its message says why.
                 let _ = cmd_tx.send(Cmd::Weights(self.agent.policy_weights()));
             }
