@@ -921,7 +921,8 @@ fn run_dirs_are_not_overwritten_and_bad_checkpoints_are_refused() {
 
 /// `compare` refuses an `--anchor` that is the curves.csv it would write (which would lose
 /// that saved result), alone or inside an anchor folder, and `--at` steps that are 0 or
-/// repeated; the saved file is left as it was.
+/// repeated; the saved file is left as it was, also when it is remade from its own rows with
+/// `--include`.
 #[test]
 fn compare_keeps_its_inputs() {
     use ddpg_pixels::agent::Preset;
@@ -955,6 +956,23 @@ fn compare_keeps_its_inputs() {
         ]);
         assert_exit(&o, 2, &["which this report would overwrite"]);
     }
+    assert_eq!(std::fs::read(&saved).unwrap(), before);
+    // `--include` of that curves.csv into its own folder, without run directories: the
+    // report is remade from it and the file keeps its rows.
+    let o = run(&[
+        "compare",
+        "--at",
+        "1000",
+        "--include",
+        saved.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_exit(&o, 0, &["One run is included"]);
+    assert_eq!(std::fs::read(&saved).unwrap(), before);
+    // Neither runs nor an --include: nothing to compare.
+    let o = run(&["compare", "--out", out.to_str().unwrap()]);
+    assert_exit(&o, 2, &["RUNS"]);
     assert_eq!(std::fs::read(&saved).unwrap(), before);
     for at in ["0,1000", "1000,1000"] {
         let o = run(&["compare", r, "--at", at, "--out", out.to_str().unwrap()]);
