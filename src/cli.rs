@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 
 use crate::agent::{AgentError, Precision, Preset};
+use crate::compare::{self, CompareError, Comparison};
 use crate::env::{EnvError, ObsMode};
 use crate::render::{GlChoice, RenderError};
-use crate::report::compare::{self, CompareError, Comparison};
 use crate::train::rundir::{Checkpoint, read_config_file};
 use crate::train::{Outcome, RunOptions, TrainConfig, TrainError, Trainer, playback};
 
@@ -20,6 +20,16 @@ pub enum CliError {
     /// Something failed while running.
     #[error("{0}")]
     Runtime(String),
+}
+
+impl From<crate::sweep::SweepError> for CliError {
+    fn from(e: crate::sweep::SweepError) -> Self {
+        use crate::sweep::SweepError;
+        match e {
+            SweepError::Input(m) => CliError::Input(m),
+            SweepError::Runtime(m) => CliError::Runtime(m),
+        }
+    }
 }
 
 impl CliError {
@@ -460,7 +470,7 @@ pub struct CompareArgs {
     pub out: PathBuf,
 }
 
-/// `ddpg-pixels compare`: the report of [`crate::report::compare`] over the runs.
+/// `ddpg-pixels compare`: the report of [`crate::compare`] over the runs.
 pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
     let mut at = a.at.clone();
     at.sort_unstable();

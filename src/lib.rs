@@ -10,7 +10,9 @@
 
 pub mod agent;
 pub mod alloc;
+pub mod atomic;
 pub mod cli;
+pub mod compare;
 pub mod doctor;
 pub mod env;
 pub mod hex;

@@ -71,28 +71,14 @@ fn err(path: &Path, msg: impl Into<String>) -> AgentError {
     }
 }
 
-/// Writes `path` atomically: `write` fills a temporary file in the same directory, which is
-/// then renamed over `path` (and removed if anything failed), so a crash leaves the old file.
+/// Writes `path` atomically ([`crate::atomic::write_with`]): `write` fills a temporary file
+/// in the same directory, which is then renamed over `path`, so a crash leaves the old file.
 pub(crate) fn write_via_temp(
     path: &Path,
     write: impl FnOnce(&Path) -> Result<(), String>,
 ) -> Result<(), AgentError> {
-    let file = path
-        .file_name()
-        .ok_or_else(|| err(path, "not a file path"))?;
-    let tmp = path.with_file_name(format!(
-        ".{}.tmp-{}",
-        file.to_string_lossy(),
-        std::process::id()
-    ));
-    if let Err(e) = write(&tmp) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(err(path, format!("write failed: {e}")));
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        err(path, format!("rename failed: {e}"))
-    })
+    crate::atomic::write_with(path, |tmp| write(tmp).map_err(std::io::Error::other))
+        .map_err(|e| err(path, format!("write failed: {e}")))
 }
 
 /// Writes `tensors` to `path` atomically (see [`write_via_temp`]).

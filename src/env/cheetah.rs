@@ -7,9 +7,10 @@ use mujoco_rs::prelude::{MjData, MjModel, MjtObjBase};
 use rand::rngs::StdRng;
 
 use super::control_step;
+use super::randomize::uniform;
 use super::task::element_id as id;
 use super::task::{ModelSource, Task};
-use super::walker::uniform;
+use super::tolerance::linear_tolerance;
 use crate::render::Physics;
 
 /// The forward speed (m/s) from which the reward is 1.
@@ -25,34 +26,6 @@ pub const SETTLE_STEPS: usize = 200;
 /// `cheetah_run`.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Cheetah;
-
-/// dm_control's `rewards.tolerance` with the `linear` sigmoid (which [`super::tolerance`] does
-/// not have): 1 inside `[lower, upper]`; outside, with `d` the distance to the nearer bound
-/// over `margin`, `1 - d (1 - value_at_margin)` while that is positive, else 0. With
-/// `margin == 0` it is an indicator of the bounds.
-pub(crate) fn linear_tolerance(
-    x: f64,
-    lower: f64,
-    upper: f64,
-    margin: f64,
-    value_at_margin: f64,
-) -> f64 {
-    debug_assert!(lower <= upper && margin >= 0.0);
-    debug_assert!((0.0..1.0).contains(&value_at_margin));
-    if (lower..=upper).contains(&x) {
-        return 1.0;
-    }
-    if margin == 0.0 {
-        return 0.0;
-    }
-    let d = (if x < lower { lower - x } else { x - upper }) / margin;
-    let scaled = d * (1.0 - value_at_margin);
-    if scaled.abs() < 1.0 {
-        1.0 - scaled
-    } else {
-        0.0
-    }
-}
 
 impl Cheetah {
     /// The forward (x) velocity of the whole cheetah's centre of mass (m/s), from the torso's

@@ -6,9 +6,9 @@
 use mujoco_rs::prelude::{MjModel, MjtObjBase};
 use rand::rngs::StdRng;
 
+use super::randomize::randomize_limited_and_rotational_joints;
 use super::task::element_id as id;
 use super::task::{ModelSource, Task};
-use super::walker::randomize_limited_and_rotational_joints;
 use crate::render::Physics;
 
 /// The spinner's angular speed (rad/s) from which the reward is 1. Only spinning in the

@@ -9,6 +9,7 @@ pub mod cartpole;
 pub mod cheetah;
 pub mod finger;
 pub mod pendulum;
+pub mod randomize;
 pub mod reacher;
 pub mod task;
 pub mod tolerance;

@@ -47,6 +47,28 @@ pub fn gaussian(x: f64, margin: f64) -> f64 {
     tolerance(x, 0.0, 0.0, margin, Sigmoid::Gaussian, 0.1)
 }
 
+/// dm_control's `rewards.tolerance` with the `linear` sigmoid (the sigmoids of [`tolerance`] are
+/// smooth): 1 inside `[lower, upper]`; outside, with `d` the distance to the nearer bound
+/// over `margin`, `1 - d (1 - value_at_margin)` while that is positive, else 0. With
+/// `margin == 0` it is an indicator of the bounds.
+pub fn linear_tolerance(x: f64, lower: f64, upper: f64, margin: f64, value_at_margin: f64) -> f64 {
+    debug_assert!(lower <= upper && margin >= 0.0);
+    debug_assert!((0.0..1.0).contains(&value_at_margin));
+    if (lower..=upper).contains(&x) {
+        return 1.0;
+    }
+    if margin == 0.0 {
+        return 0.0;
+    }
+    let d = (if x < lower { lower - x } else { x - upper }) / margin;
+    let scaled = d * (1.0 - value_at_margin);
+    if scaled.abs() < 1.0 {
+        1.0 - scaled
+    } else {
+        0.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -3,14 +3,13 @@
 //! upright and move forward (+x) at 1 m/s or more. The reward is dense; episodes often start
 //! with the walker lying down, so it must learn to get up.
 
-use mujoco_rs::prelude::{MjtJoint, MjtObjBase};
-use rand::Rng;
+use mujoco_rs::prelude::MjtObjBase;
 use rand::rngs::StdRng;
 
-use super::cheetah::linear_tolerance;
+use super::randomize::randomize_limited_and_rotational_joints;
 use super::task::element_id as id;
 use super::task::{ModelSource, Task};
-use super::tolerance::{Sigmoid, tolerance};
+use super::tolerance::{Sigmoid, linear_tolerance, tolerance};
 use crate::render::Physics;
 
 /// The torso height (m) from which the walker counts as standing.
@@ -30,35 +29,6 @@ pub struct Walker;
 /// The id of the torso body.
 fn torso(physics: &Physics) -> usize {
     id(physics.model(), MjtObjBase::mjOBJ_BODY, "torso")
-}
-
-/// A draw uniform in `[low, high)`, or `low` when the range is empty.
-pub(crate) fn uniform(rng: &mut StdRng, low: f64, high: f64) -> f64 {
-    if high > low {
-        rng.random_range(low..high)
-    } else {
-        low
-    }
-}
-
-/// dm_control's `randomizers.randomize_limited_and_rotational_joints` for hinge and slide
-/// joints: in joint order, each limited joint gets one draw uniform over its range, and each
-/// unlimited hinge one draw uniform over `[-pi, pi)`; unlimited slides keep their positions and
-/// use no draw. Ball and free joints (none in the models that use this) are left as they are.
-pub fn randomize_limited_and_rotational_joints(physics: &mut Physics, rng: &mut StdRng) {
-    let pi = std::f64::consts::PI;
-    let njnt = physics.model().njnt() as usize;
-    for j in 0..njnt {
-        let model = physics.model();
-        let [low, high] = model.jnt_range()[j];
-        let adr = model.jnt_qposadr()[j] as usize;
-        let value = match (model.jnt_type()[j], model.jnt_limited()[j]) {
-            (MjtJoint::mjJNT_HINGE | MjtJoint::mjJNT_SLIDE, true) => uniform(rng, low, high),
-            (MjtJoint::mjJNT_HINGE, false) => uniform(rng, -pi, pi),
-            _ => continue,
-        };
-        physics.qpos_mut()[adr] = value;
-    }
 }
 
 impl Walker {

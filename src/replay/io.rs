@@ -20,7 +20,7 @@
 //! previous file intact.
 
 use super::{FIRST, LAST, Obs, ObsSpec, ReplayBuffer, ReplayConfig, ReplayError, ReplayRng};
-use std::fs::{self, File};
+use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
@@ -79,23 +79,7 @@ impl ReplayBuffer {
             Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
             _ => PathBuf::from("."),
         };
-        let name = path.file_name().ok_or_else(|| ReplayError::Io {
-            path: path.to_path_buf(),
-            source: std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file path"),
-        })?;
-        let tmp = dir.join(format!(
-            ".{}.tmp{}",
-            name.to_string_lossy(),
-            std::process::id()
-        ));
-        let result = self
-            .write_to(&tmp, rng)
-            .and_then(|()| fs::rename(&tmp, path))
-            .map_err(io_err(path));
-        if result.is_err() {
-            let _ = fs::remove_file(&tmp);
-            return result;
-        }
+        crate::atomic::write_with(path, |tmp| self.write_to(tmp, rng)).map_err(io_err(path))?;
         // Make the rename itself durable.
         File::open(&dir)
             .and_then(|d| d.sync_all())

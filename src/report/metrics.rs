@@ -221,9 +221,7 @@ pub fn truncate_after(dir: &Path, step: u64) -> io::Result<()> {
                 s.is_none_or(|s| s <= step)
             })
             .collect();
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, kept.join("\n") + "\n")?;
-        std::fs::rename(&tmp, &path)?;
+        crate::atomic::write(&path, (kept.join("\n") + "\n").as_bytes())?;
     }
     Ok(())
 }

@@ -1,7 +1,6 @@
 //! Sinks of a run: metrics (CSV, JSONL, TensorBoard event files), plots (PNG) and videos (GIF,
-//! MP4 when ffmpeg is on PATH); and the comparison report over runs ([`compare`]).
+//! MP4 when ffmpeg is on PATH).
 
-pub mod compare;
 pub mod metrics;
 pub mod plot;
 pub mod stats;

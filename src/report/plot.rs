@@ -31,17 +31,24 @@ const LEGEND_ROW: u32 = 20;
 /// Where the legend's lines start: under the plot area (margin + y label area).
 const LEGEND_X: i32 = 15 + 60;
 
-/// Draw curves to a PNG; writes to a temporary file and renames.
+/// Draw curves to a PNG, written atomically ([`crate::atomic::write_with`]).
 pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(), String> {
     register_font();
-    let tmp = path.with_extension("tmp.png");
+    crate::atomic::write_with(path, |tmp| {
+        draw(tmp, title, curves).map_err(std::io::Error::other)
+    })
+    .map_err(|e| e.to_string())
+}
+
+/// Draw curves to the PNG at `out`.
+fn draw(out: &Path, title: &str, curves: &[Curve]) -> Result<(), String> {
     let max_x = curves
         .iter()
         .flat_map(|c| c.points.iter().map(|p| p.0))
         .fold(1.0, f64::max);
     {
         let legend_h = LEGEND_ROW * curves.len() as u32 + 10;
-        let root = BitMapBackend::new(&tmp, (900, PLOT_HEIGHT + legend_h)).into_drawing_area();
+        let root = BitMapBackend::new(out, (900, PLOT_HEIGHT + legend_h)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
         let (plot, legend) = root.split_vertically(PLOT_HEIGHT);
         let mut chart = ChartBuilder::on(&plot)
@@ -111,5 +118,5 @@ pub fn learning_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<(),
         }
         root.present().map_err(|e| e.to_string())?;
     }
-    std::fs::rename(&tmp, path).map_err(|e| e.to_string())
+    Ok(())
 }

@@ -78,9 +78,8 @@ impl Video {
 
     /// Write an animated GIF.
     pub fn save_gif(&self, path: &Path) -> io::Result<PathBuf> {
-        let tmp = path.with_extension("gif.tmp");
-        {
-            let file = BufWriter::new(File::create(&tmp)?);
+        crate::atomic::write_with(path, |tmp| {
+            let file = BufWriter::new(File::create(tmp)?);
             let mut enc = GifEncoder::new_with_speed(file, 10);
             enc.set_repeat(Repeat::Infinite).map_err(io::Error::other)?;
             for f in &self.frames {
@@ -92,14 +91,19 @@ impl Video {
                 enc.encode_frame(Frame::from_parts(rgba, 0, 0, delay))
                     .map_err(io::Error::other)?;
             }
-        }
-        std::fs::rename(&tmp, path)?;
+            Ok::<(), io::Error>(())
+        })?;
         Ok(path.to_path_buf())
     }
 
     /// Write an MP4 (H.264) by piping raw frames to ffmpeg.
     pub fn save_mp4(&self, path: &Path) -> io::Result<PathBuf> {
-        let tmp = path.with_extension("tmp.mp4");
+        crate::atomic::write_with(path, |tmp| self.pipe_to_ffmpeg(tmp))?;
+        Ok(path.to_path_buf())
+    }
+
+    /// Pipes the raw frames to ffmpeg, which writes `out` (an MP4, by its extension).
+    fn pipe_to_ffmpeg(&self, out: &Path) -> io::Result<()> {
         let fps = format!("{:.3}", 1000.0 / self.frame_ms as f64);
         let mut child = Command::new("ffmpeg")
             .args([
@@ -123,7 +127,7 @@ impl Video {
                 "-vf",
                 "pad=ceil(iw/2)*2:ceil(ih/2)*2",
             ])
-            .arg(&tmp)
+            .arg(out)
             .stdin(Stdio::piped())
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -135,11 +139,9 @@ impl Video {
             }
         }
         if !child.wait()?.success() {
-            let _ = std::fs::remove_file(&tmp);
             return Err(io::Error::other("ffmpeg failed"));
         }
-        std::fs::rename(&tmp, path)?;
-        Ok(path.to_path_buf())
+        Ok(())
     }
 }
 

@@ -376,11 +376,9 @@ pub fn read_config_file(path: &Path) -> Result<TrainConfig, TrainError> {
     TrainConfig::from_toml(t).map_err(|e| TrainError::Input(format!("{}: {e}", path.display())))
 }
 
-/// Write a file through a temporary file in the same directory, then rename.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
-    let tmp = path.with_extension("tmp~");
-    std::fs::write(&tmp, bytes).map_err(|e| TrainError::io(path, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
+/// Writes `path` atomically ([`crate::atomic::write`]).
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    crate::atomic::write(path, bytes).map_err(|e| TrainError::io(path, e))
 }
 
 /// Which checkpoint of a run (`checkpoints/best` or `checkpoints/latest`; `--checkpoint`).

@@ -1,0 +1,167 @@
+//! Where each run of a sweep stands, read from its directory, and the check that existing
+//! run directories are the spec's.
+
+use std::fs::{self};
+use std::path::PathBuf;
+
+use toml::Value;
+
+use crate::train::rundir::read_config_file;
+use crate::train::{RunDir, TrainConfig};
+
+use super::*;
+
+/// Where a run stands, read from its directory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunStatus {
+    /// `summary.json` exists: the run finished.
+    Complete,
+    /// A checkpoint exists (`checkpoints/latest/trainer.json`, or the previous one if a swap
+    /// was cut) and no `summary.json`: the run stopped and can be resumed.
+    Resumable,
+    /// Neither: the run starts from the beginning (anything left in its directory is replaced).
+    New,
+}
+
+impl RunStatus {
+    /// A one-word name: `complete`, `resumable` or `new`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            RunStatus::Complete => "complete",
+            RunStatus::Resumable => "resumable",
+            RunStatus::New => "new",
+        }
+    }
+}
+
+/// Where a run stands: complete, resumable or new (see [`RunStatus`]). With `steps` (the
+/// spec's), a finished run that stopped short of them is resumable: the sweep extends it; and
+/// a stopped one whose checkpoint is already at or past them is complete (a resume could not
+/// go on). Without them the run's own total counts, as its latest checkpoint records it: a
+/// finished run extended by hand and stopped short of its new total is resumable.
+pub fn status(run: &RunSpec, steps: Option<u64>) -> RunStatus {
+    let dir = RunDir::unlocked(&run.dir);
+    let summary = run.dir.join("summary.json");
+    let json_step = |path: PathBuf, key: &str| {
+        fs::read(path)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .and_then(|v| v[key].as_u64())
+    };
+    let latest = dir.latest();
+    let resumable = latest.is_some();
+    let at = || {
+        latest
+            .as_ref()
+            .and_then(|ck| json_step(ck.join("trainer.json"), "step"))
+    };
+    // Without the spec's steps, the run's own: the total its latest checkpoint was going to
+    // (a run extended by hand past an earlier finish is not complete until it gets there).
+    let target = steps.or_else(|| {
+        latest
+            .as_ref()
+            .and_then(|ck| json_step(ck.join("trainer.json"), "steps"))
+    });
+    if summary.is_file()
+        && (target.is_none() || !resumable || json_step(summary.clone(), "steps") >= target)
+    {
+        RunStatus::Complete
+    } else if resumable {
+        match (target, at()) {
+            (Some(s), Some(at)) if at >= s => RunStatus::Complete,
+            _ => RunStatus::Resumable,
+        }
+    } else {
+        RunStatus::New
+    }
+}
+
+/// The settings a run of the sweep trains with, as `train_args` starts it (threads and steps
+/// aside).
+pub(super) fn planned_config(run: &RunSpec, spec: &SweepSpec) -> Result<TrainConfig, String> {
+    let mut cfg = TrainConfig::preset(spec.preset, &run.task, run.obs).with_sets(&run.sets)?;
+    cfg.seed = run.seed;
+    Ok(cfg)
+}
+
+/// The dotted keys whose values differ between two config tables.
+pub(super) fn differing_keys(
+    a: &toml::Table,
+    b: &toml::Table,
+    prefix: &str,
+    out: &mut Vec<String>,
+) {
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    for k in keys {
+        let path = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match (a.get(k), b.get(k)) {
+            (Some(Value::Table(x)), Some(Value::Table(y))) => differing_keys(x, y, &path, out),
+            (x, y) if x != y => {
+                let show = |v: Option<&Value>| v.map_or("missing".to_string(), |v| v.to_string());
+                out.push(format!(
+                    "{path} = {} there, {} in the spec",
+                    show(x),
+                    show(y)
+                ));
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Refuses a sweep whose existing run directories it would misreport or lose: a run made
+/// with other settings than the spec gives it now (it would be skipped or resumed as if it
+/// were the spec's), and a run with training progress but no checkpoint to resume from (it
+/// would be started again, its files replaced). Threads and steps may differ: the sweep sets
+/// its own threads, and extends runs to its steps.
+pub fn check_existing(spec: &SweepSpec, runs: &[RunSpec]) -> Result<(), SweepError> {
+    let mut problems = Vec::new();
+    for run in runs {
+        let config = run.dir.join("config.toml");
+        if !config.is_file() {
+            continue;
+        }
+        let theirs = read_config_file(&config).map_err(|e| input(e.to_string()))?;
+        let mut ours = planned_config(run, spec).map_err(input)?;
+        // A run records the look its machine picked for `auto`.
+        if ours.env.quality == crate::render::RenderQuality::Auto {
+            ours.env.quality = theirs.env.quality;
+        }
+        let norm = |mut c: TrainConfig| {
+            c.threads = 0;
+            c.steps = 0;
+            c.env.gl = crate::render::GlChoice::Auto;
+            c.to_toml()
+        };
+        let mut diff = Vec::new();
+        differing_keys(&norm(theirs), &norm(ours), "", &mut diff);
+        if !diff.is_empty() {
+            problems.push(format!(
+                "{} was made with other settings: {}",
+                run.dir.display(),
+                diff.join("; ")
+            ));
+        } else if status(run, spec.steps) == RunStatus::New
+            && (run.dir.join("metrics.jsonl").is_file()
+                || run.dir.join("checkpoints/best").is_dir())
+        {
+            problems.push(format!(
+                "{} has trained but has no checkpoint to resume from (it stopped before its \
+                 first checkpoint)",
+                run.dir.display()
+            ));
+        }
+    }
+    if problems.is_empty() {
+        return Ok(());
+    }
+    Err(input(format!(
+        "the sweep would misreport or overwrite existing runs:\n  {}\nremove those run \
+         directories to run them again with the spec's settings, or give the sweep another out",
+        problems.join("\n  ")
+    )))
+}
