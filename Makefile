@@ -20,8 +20,8 @@ test: deps
 	$(CARGO) test --locked --no-fail-fast
 	scripts/slurm-test
 
-## The test whose outcome depends on thread timing (the actor thread learning), kept out of
-## `make test`.
+## The tests that depend on thread timing (the actor thread learning) or spin every core (the
+## thread share under load), kept out of `make test`.
 test-timing: deps
 	$(CARGO) test --locked --test cli -- --ignored
 

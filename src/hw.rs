@@ -10,20 +10,28 @@ use std::path::PathBuf;
 /// it cannot be read.
 pub fn cpu_flags() -> Vec<String> {
     std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("flags"))
-                .map(|l| l.split_whitespace().map(String::from).collect())
-        })
+        .map(|t| flags_in(&t))
         .unwrap_or_default()
+}
+
+/// The flags of the first `flags` line of a /proc/cpuinfo text (after its colon).
+pub fn flags_in(cpuinfo: &str) -> Vec<String> {
+    cpuinfo
+        .lines()
+        .find(|l| l.starts_with("flags"))
+        .and_then(|l| l.split_once(':'))
+        .map(|(_, f)| f.split_whitespace().map(String::from).collect())
+        .unwrap_or_default()
+}
+
+/// Whether CPU flags include bf16 units: `avx512_bf16` or AMX's `amx_bf16`.
+pub fn has_fast_bf16(flags: &[String]) -> bool {
+    flags.iter().any(|f| f == "avx512_bf16" || f == "amx_bf16")
 }
 
 /// True when /proc/cpuinfo lists `avx512_bf16` or `amx_bf16`.
 pub fn cpu_has_fast_bf16() -> bool {
-    cpu_flags()
-        .iter()
-        .any(|f| f == "avx512_bf16" || f == "amx_bf16")
+    has_fast_bf16(&cpu_flags())
 }
 
 /// The CPU model name from /proc/cpuinfo.
@@ -172,16 +180,32 @@ impl CoreShare {
             return None;
         }
         let now = cpu_times(&self.cpus)?;
-        let ticks = dt * clock_ticks_per_second();
-        let others = now.busy.saturating_sub(self.last.busy) as f64
-            - now.own.saturating_sub(self.last.own) as f64;
+        let n = threads_after(
+            self.last,
+            now,
+            dt * clock_ticks_per_second(),
+            self.cpus.len(),
+            self.max_threads,
+        );
         self.last = now;
         self.at = std::time::Instant::now();
-        Some(threads_for_free_cores(
-            self.cpus.len() as f64 - (others / ticks).max(0.0),
-            self.max_threads,
-        ))
+        Some(n)
     }
+}
+
+/// The arithmetic of [`CoreShare::poll`]: between two readings `ticks` clock ticks apart, the
+/// busy ticks of the `cores` that were not this process's are the other processes' use; the
+/// rest of the cores are free, and give [`threads_for_free_cores`].
+fn threads_after(
+    last: CpuTimes,
+    now: CpuTimes,
+    ticks: f64,
+    cores: usize,
+    max_threads: usize,
+) -> usize {
+    let others =
+        now.busy.saturating_sub(last.busy) as f64 - now.own.saturating_sub(last.own) as f64;
+    threads_for_free_cores(cores as f64 - (others / ticks).max(0.0), max_threads)
 }
 
 /// Threads for `free` cores left by other processes: the whole cores, where a core counts
@@ -270,6 +294,34 @@ mod tests {
         assert_eq!(threads_for_free_cores(3.0, 0), 1);
     }
 
+    /// Excerpts of /proc/cpuinfo from three kinds of machine: a Xeon with AMX, one with
+    /// avx512_bf16 only, and an AMD EPYC with AVX2 only.
+    #[test]
+    fn bf16_units_are_read_from_cpuinfo_flags() {
+        let cpu = |flags: &str| {
+            format!(
+                "processor\t: 0\nvendor_id\t: X\nmodel name\t: M\nflags\t\t: {flags}\n\
+                 bugs\t\t: spectre_v1\n\nprocessor\t: 1\nflags\t\t: fpu\n"
+            )
+        };
+        let amx = cpu("fpu sse avx2 avx512f avx512_bf16 amx_bf16 amx_tile amx_int8");
+        let bf16 = cpu("fpu sse avx2 avx512f avx512_vnni avx512_bf16");
+        let avx2 = cpu("fpu sse fma avx avx2 bmi2");
+        assert_eq!(
+            flags_in(&avx2),
+            ["fpu", "sse", "fma", "avx", "avx2", "bmi2"]
+        );
+        assert!(has_fast_bf16(&flags_in(&amx)));
+        assert!(has_fast_bf16(&flags_in(&bf16)));
+        assert!(!has_fast_bf16(&flags_in(&avx2)));
+        // Only the first CPU's line counts; a text without flags has none.
+        assert!(has_fast_bf16(&flags_in(&format!("{bf16}{avx2}"))));
+        assert!(flags_in("model name : avx512_bf16\n").is_empty());
+        assert!(!has_fast_bf16(&flags_in("")));
+        // A flag that only contains the name is not it.
+        assert!(!has_fast_bf16(&flags_in(&cpu("avx512_bf16x amx_bf16_off"))));
+    }
+
     #[test]
     fn proc_stat_lines_parse() {
         let stat = "cpu  10 0 10 100 0 0 0 0 0 0\n\
@@ -284,14 +336,37 @@ mod tests {
         assert_eq!(parse_own_ticks("garbage"), None);
     }
 
-    /// (That busy cores take threads away is tested on the binary, in tests/cli.rs.)
+    /// The poll's arithmetic on given readings: 200 ticks apart (2 s at 100 ticks/s) on two
+    /// cores, this process's own ticks are not counted against it.
     #[test]
-    fn this_process_can_be_polled() {
+    fn other_processes_take_threads_away_and_give_them_back() {
+        let at = |busy, own| CpuTimes { busy, own };
+        let t0 = at(1000, 500);
+        // Alone: both cores busy with this run's own two threads.
+        assert_eq!(threads_after(t0, at(1400, 900), 200.0, 2, 2), 2);
+        // Another process took one core for the whole interval: one thread.
+        assert_eq!(threads_after(t0, at(1400, 700), 200.0, 2, 2), 1);
+        // Both cores taken by others: still at least one thread.
+        assert_eq!(threads_after(t0, at(1600, 700), 200.0, 2, 2), 1);
+        // The other process has gone: the next interval gives the threads back.
+        let t1 = at(1400, 700);
+        assert_eq!(threads_after(t1, at(1610, 900), 200.0, 2, 2), 2);
+        // A little use by others (under a quarter core) does not cost a thread.
+        assert_eq!(threads_after(t1, at(1640, 900), 200.0, 2, 2), 2);
+        // Never more than the cap, and counters that went backwards count as idle.
+        assert_eq!(threads_after(t0, at(1000, 500), 200.0, 8, 4), 4);
+        assert_eq!(threads_after(t0, at(900, 400), 200.0, 2, 2), 2);
+    }
+
+    /// The poll answers once per period, from /proc (the arithmetic is tested above; that a
+    /// busy machine takes threads from a run is tested on the binary, in tests/cli.rs).
+    #[test]
+    fn this_process_is_polled_once_per_period() {
         let mut s = CoreShare::new(4).expect("/proc readable");
         assert_eq!(s.poll(), None, "no answer before the period");
         s.at -= std::time::Duration::from_secs(3);
-        let n = s.poll().expect("an answer after the period");
-        assert!((1..=4).contains(&n), "{n}");
+        assert!(s.poll().is_some(), "an answer after the period");
+        assert_eq!(s.poll(), None, "the period starts again");
     }
 
     /// Builds a stand-in for the CUDA driver library with the three entry points that

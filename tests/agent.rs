@@ -511,16 +511,209 @@ fn td_target_by_hand_with(critic_ln: bool) {
     assert!(qmin[1].abs() > 1e-4, "bootstrap term too small to test");
 }
 
+/// Critic head `head` ("q1." or "q2.") of `q` by hand on features `f` and actions `a`, the
+/// action joining at `action_layer` (0: the input, 1: after the first hidden layer).
+fn critic_head(
+    q: &impl Fn(&str) -> Tensor,
+    head: &str,
+    f: &Tensor,
+    a: &Tensor,
+    action_layer: usize,
+    ln: bool,
+) -> Tensor {
+    let mut h = if action_layer == 0 {
+        Tensor::cat(&[f, a], 1)
+    } else {
+        f.shallow_clone()
+    };
+    for i in 0..2 {
+        if i == action_layer && i > 0 {
+            h = Tensor::cat(&[&h, a], 1);
+        }
+        h = critic_hidden(q, head, &h, i, ln);
+    }
+    dense(
+        &h,
+        &q(&format!("{head}out.weight")),
+        &q(&format!("{head}out.bias")),
+    )
+}
+
+fn mean_f(t: &Tensor) -> f32 {
+    t.mean(Kind::Float).double_value(&[]) as f32
+}
+
+fn close(got: f32, want: f32, what: &str) {
+    let tol = 1e-5 * want.abs().max(1.0);
+    assert!((got - want).abs() < tol, "{what}: {got} vs {want} by hand");
+}
+
+/// The critic loss of an update is the sum over the twin heads of the mean squared error
+/// against the TD target, and the actor loss `-mean Q1(s, mu(s))` plus the pre-tanh penalty,
+/// each recomputed from the weights by hand. The likely slips give other values, and the test
+/// checks that they do: the heads' MSEs averaged, `min(Q1, Q2)` or the mean of both heads in
+/// the actor loss, the penalty left out.
+fn check_losses(
+    agent: &mut Agent,
+    batch: &Batch,
+    features: &dyn Fn(&Agent) -> Tensor,
+    action_layer: usize,
+    ln: bool,
+    pre_tanh_l2: f32,
+) {
+    let (n, a) = (batch.size as i64, agent.action_dim() as i64);
+    let y = Tensor::from_slice(&agent.td_target(batch, 0).unwrap()).view([n, 1]);
+    let act = Tensor::from_slice(&batch.action).view([n, a]);
+
+    // Critic: the online heads before the step, on (s, a).
+    let f = features(agent);
+    let (q1, q2) = {
+        let q = params_of(agent, "critic", false);
+        let head = |h: &str| critic_head(&q, h, &f, &act, action_layer, ln);
+        (head("q1."), head("q2."))
+    };
+    let mse1 = mean_f(&(&q1 - &y).square());
+    let mse2 = mean_f(&(&q2 - &y).square());
+    // The first head's Q by hand is the agent's.
+    let q1_agent = agent.q_values(batch.obs.view(), &batch.action).unwrap();
+    close(
+        q1_agent[0],
+        Vec::<f32>::try_from(q1.view([-1])).unwrap()[0],
+        "Q1",
+    );
+    let st = agent
+        .update_parts(batch, 0, parts(true, false, false), true)
+        .unwrap();
+    let closs = st.critic_loss.unwrap();
+    close(closs, mse1 + mse2, "critic loss");
+    assert!(
+        (closs - (mse1 + mse2) / 2.0).abs() > 1e-3 * closs,
+        "averaged heads would pass"
+    );
+    close(st.q_mean.unwrap(), mean_f(&q1), "mean Q1");
+
+    // Actor: after the critic step, on the critic's first head at mu(s). The second head is
+    // moved below the first, so that a loss on min(Q1, Q2) would differ from one on Q1.
+    shift_critic_param(agent, "q2.out.bias", -1.0);
+    let pre = Tensor::from_slice(&agent.actor_pre_tanh(batch.obs.view()).unwrap()).view([n, a]);
+    let mu = pre.tanh();
+    let f = features(agent);
+    let (q1, q2) = {
+        let q = params_of(agent, "critic", false);
+        let head = |h: &str| critic_head(&q, h, &f, &mu, action_layer, ln);
+        (head("q1."), head("q2."))
+    };
+    let penalty = pre_tanh_l2 * mean_f(&pre.square());
+    let want = -mean_f(&q1) + penalty;
+    let st = agent
+        .update_parts(batch, 0, parts(false, true, false), true)
+        .unwrap();
+    let aloss = st.actor_loss.unwrap();
+    close(aloss, want, "actor loss");
+    let tol = 10.0 * 1e-5 * want.abs().max(1.0);
+    for (slip, v) in [
+        ("min(Q1, Q2)", -mean_f(&q1.minimum(&q2)) + penalty),
+        (
+            "the mean of both heads",
+            -mean_f(&((&q1 + &q2) / 2.0)) + penalty,
+        ),
+        ("no penalty", -mean_f(&q1)),
+    ] {
+        assert!((aloss - v).abs() > tol, "{slip} would pass: {aloss} vs {v}");
+    }
+}
+
+/// The state agent's losses by hand (action after the critic's first layer, LayerNorm in the
+/// heads, reward scale 0.1 in the target).
+#[test]
+fn losses_by_hand_state() {
+    threads();
+    let mut c = AgentConfig::preset(Preset::Default, false);
+    c.critic_layer_norm = true;
+    c.hidden = vec![8, 6];
+    c.critic_action_layer = 1;
+    c.target_noise = 0.0;
+    c.reward_scale = 0.1;
+    // Large enough for the penalty to show beside the Q term.
+    c.actor_pre_tanh_l2 = 0.5;
+    c.precision = Precision::Fp32;
+    let obs = ObsSpec::State { dim: 3 };
+    let mut agent = Agent::new(&c, obs, 2, Device::Cpu, 5).unwrap();
+    let mut rng = AgentRng::new(9);
+    let mut batch = random_batch(&mut rng, obs, 2, 6);
+    for _ in 0..3 {
+        agent.update(&batch, 0).unwrap();
+    }
+    batch.reward = vec![2.0, -1.0, 0.5, 3.0, 0.0, 1.0];
+    let s = Tensor::from_slice(batch.obs.state().unwrap()).view([6, 3]);
+    check_losses(&mut agent, &batch, &|_| s.shallow_clone(), 1, true, 0.5);
+}
+
+/// The pixel agent's losses by hand, through its random-shift augmentation: each image is
+/// constant per channel, so every shift of it (with replicated edges) is the image itself and
+/// the critic reads the features of the unshifted observations. The encoder is the agent's own
+/// (its output by [`Agent::features`]); the heads, the sum over them and the actor loss are by
+/// hand, with the pixel reward scale 0.1.
+#[test]
+fn losses_by_hand_pixels_with_augmentation() {
+    threads();
+    let (ch, h, w) = (9usize, 20usize, 20usize);
+    let obs = px(ch, h, w);
+    let mut c = small_pixel_cfg();
+    assert!(c.augment && c.critic_layer_norm && c.critic_action_layer == 0);
+    c.target_noise = 0.0;
+    c.actor_pre_tanh_l2 = 0.5;
+    c.precision = Precision::Fp32;
+    assert_eq!(c.reward_scale, 0.1);
+    let mut agent = Agent::new(&c, obs, 2, Device::Cpu, 6).unwrap();
+    let n = 6;
+    let mut rng = AgentRng::new(10);
+    let mut batch = random_batch(&mut rng, obs, 2, n);
+    let flat = |rng: &mut AgentRng| {
+        let mut v = Vec::with_capacity(n * ch * h * w);
+        for _ in 0..n * ch {
+            let x = rng.below(256) as u8;
+            v.extend(std::iter::repeat_n(x, h * w));
+        }
+        Obs::Pixels(v)
+    };
+    batch.obs = flat(&mut rng);
+    batch.next_obs = flat(&mut rng);
+    for _ in 0..3 {
+        agent.update(&batch, 0).unwrap();
+    }
+    let view = batch.obs.view();
+    let feats = |a: &Agent| {
+        let d = a.features(view).unwrap();
+        let k = d.len() as i64 / n as i64;
+        Tensor::from_slice(&d).view([n as i64, k])
+    };
+    check_losses(&mut agent, &batch, &feats, 0, true, 0.5);
+}
+
 /// 1-D point mass: state (x, goal), x <- clip(x + 0.2 a, -1, 1), reward -|x - goal|, 20 steps.
 #[test]
 fn state_agent_learns_point_mass_fp32() {
     point_mass(Precision::Fp32);
 }
 
-/// `precision = bf16` on a state agent: still fp32, and it learns the same.
+/// `precision = bf16` (or `auto`) on a state agent: it is all MLP heads, so it computes in
+/// fp32 and gives the same actions as an fp32 agent of the same seed.
 #[test]
-fn state_agent_learns_point_mass_bf16() {
-    point_mass(Precision::Bf16);
+fn state_agent_computes_in_fp32_whatever_the_precision() {
+    threads();
+    let obs = ObsSpec::State { dim: 3 };
+    let s = [0.3f32, -0.2, 0.9];
+    let mut acts = Vec::new();
+    for p in [Precision::Fp32, Precision::Bf16, Precision::Auto] {
+        let mut c = AgentConfig::preset(Preset::Default, false);
+        c.precision = p;
+        let mut agent = Agent::new(&c, obs, 2, Device::Cpu, 11).unwrap();
+        assert_eq!(agent.compute_kind(), Kind::Float, "{p:?}");
+        acts.push(agent.act(ObsRef::State(&s), false, 0).unwrap());
+    }
+    assert_eq!(acts[0], acts[1]);
+    assert_eq!(acts[0], acts[2]);
 }
 
 /// With LayerNorm in the critic heads it learns the same task.

@@ -1298,8 +1298,9 @@ fn record_and_tasks_and_doctor() {
             "libtorch:  2.13.0",
             auto,
             "MuJoCo:    3.17.0",
-            "GL egl:    ok",
-            "llvmpipe",
+            // The renderer is the machine's: llvmpipe here, a GPU's driver elsewhere.
+            "GL egl:    ok: context opened and rendered (",
+            "GL osmesa: ok: context opened and rendered (",
         ],
     );
     // A MUJOCO_GL that no command would run under is a failed check.
@@ -1711,7 +1712,11 @@ fn trace_writes_the_states_the_env_goes_through() {
 
 /// At the default `threads = 0` a run gives its libtorch threads up to other processes: with
 /// a busy process on every core it updates with one thread (summary.json's `threads` range).
+/// It spins every core for its length, slowing every test beside it, so it runs with the
+/// timing tests (`make test-timing`); the poll's arithmetic is tested on given readings in
+/// `hw`.
 #[test]
+#[ignore = "spins every core; run with `make test-timing`"]
 fn a_busy_machine_takes_threads_away() {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     if cores < 2 {
