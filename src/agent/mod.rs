@@ -18,27 +18,33 @@
 
 pub mod augment;
 pub mod checkpoint;
+mod checks;
 pub mod config;
 pub mod flops;
+mod group;
 pub mod networks;
 pub mod noise;
 pub mod optim;
 pub mod params;
 pub mod policy_file;
+mod update;
 
 use std::path::Path;
 
-use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 pub use augment::random_shift_host;
 pub use config::{AgentConfig, Exploration, PixelRange, Precision, Preset};
 use networks::{Critic, Encoder, Mlp};
 use noise::{AgentRng, OuNoise, linear_schedule};
-use optim::Adam;
-use params::{Builder, ParamSet};
+use params::Builder;
 
-use crate::replay::Batch;
+pub use checks::{
+    BYTES_PER_PARAM, DeviceName, check_conv_stack, check_device, check_memory, device_name,
+    parse_device,
+};
+pub use group::Group;
+pub use update::{UpdateParts, UpdateStats};
 
 /// Errors of the agent module.
 #[derive(Debug, thiserror::Error)]
@@ -72,218 +78,6 @@ pub enum AgentError {
 /// an f32 state vector) is the agent's input shape as it is; inputs are [`ObsRef`]s, a batch
 /// of `n` observations being one view over their concatenated data.
 pub use crate::obs::{Obs, ObsRef, ObsSpec};
-
-/// Losses and mean Q of one update (NaN where not fetched or not computed this update).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct UpdateStats {
-    /// Critic MSE (summed over twin heads); `None` when the update skipped the critic or the
-    /// stats were not fetched.
-    pub critic_loss: Option<f32>,
-    /// `-mean Q(s, mu(s))` (plus the pre-tanh penalty); `None` on updates where the actor is
-    /// delayed (`policy_delay > 1`) or the stats were not fetched.
-    pub actor_loss: Option<f32>,
-    /// Mean of the first critic's Q(s, a) over the batch; `None` with the critic loss.
-    pub q_mean: Option<f32>,
-}
-
-impl UpdateStats {
-    fn none() -> Self {
-        UpdateStats {
-            critic_loss: None,
-            actor_loss: None,
-            q_mean: None,
-        }
-    }
-}
-
-/// Which parts of an update to run (see [`Agent::update_parts`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct UpdateParts {
-    /// Critic (and critic encoder) gradient step.
-    pub critic: bool,
-    /// Actor (and actor encoder, if separate) gradient step.
-    pub actor: bool,
-    /// Soft target updates of every group.
-    pub targets: bool,
-}
-
-/// A batch uploaded to the device.
-struct Prepared {
-    /// Batch size.
-    n: i64,
-    /// `augment_m` shifted copies of the observations, one after the other (`m * n` rows).
-    obs: Tensor,
-    /// `augment_k` shifted copies of the next observations (`k * n` rows).
-    next_obs: Tensor,
-    reward: Tensor,
-    discount: Tensor,
-    action: Tensor,
-    target_noise: Option<Tensor>,
-}
-
-/// What a critic step leaves for the rest of the update.
-struct CriticStep {
-    /// The critic loss (summed over twin heads), detached.
-    loss: Tensor,
-    /// Mean of the first head's Q(s, a).
-    q_mean: Tensor,
-    /// The critic encoder's (conv output, features) of the observations, detached, which the
-    /// actor step reuses.
-    features: (Tensor, Tensor),
-}
-
-/// Online network, its soft-updated target and its optimiser.
-pub struct Group {
-    /// Trained parameters.
-    pub online: ParamSet,
-    /// Target copy.
-    pub target: ParamSet,
-    /// Adam state for `online`.
-    pub adam: Adam,
-}
-
-impl Group {
-    fn new(online: ParamSet, lr: f64, cfg: &AgentConfig, wd: f64) -> Self {
-        let target = online.target_copy();
-        let adam = Adam::new(
-            &online.data,
-            lr,
-            cfg.adam_beta1,
-            cfg.adam_beta2,
-            cfg.adam_eps,
-            wd,
-        );
-        Group {
-            online,
-            target,
-            adam,
-        }
-    }
-
-    fn step(&mut self, grad: Option<Tensor>) {
-        if let Some(g) = grad {
-            self.adam.step(&self.online.data, g);
-        }
-    }
-
-    fn soft_update(&mut self, tau: f64) {
-        self.target.soft_update_from(&self.online, tau);
-    }
-}
-
-/// Every conv layer's input must hold the kernel (libtorch refuses otherwise): checks that
-/// the conv stack of `cfg` fits an image of `height` x `width`.
-pub fn check_conv_stack(cfg: &AgentConfig, height: usize, width: usize) -> Result<(), AgentError> {
-    let k = cfg.conv_kernel as i64;
-    let mut inputs = vec![(height as i64, width as i64)];
-    inputs.extend(networks::conv_sizes(cfg, height, width));
-    inputs.pop();
-    match inputs
-        .iter()
-        .enumerate()
-        .find(|(_, (h, w))| *h < k || *w < k)
-    {
-        Some((i, (h, w))) => Err(AgentError::Config(format!(
-            "image {height}x{width} is too small for the conv stack (kernel {k}, strides {:?}): \
-             conv layer {} would get a {h}x{w} input",
-            cfg.conv_strides,
-            i + 1
-        ))),
-        None => Ok(()),
-    }
-}
-
-/// Bytes of host memory per network parameter, counted generously, on the CPU: the fp32
-/// value, its gradient, Adam's two moments, a target copy and the bf16 copies of the
-/// products.
-pub const BYTES_PER_PARAM: u64 = 24;
-
-/// Bytes of host memory per parameter where the networks live on a GPU: their initial values
-/// are made in host memory and copied over.
-const HOST_BYTES_PER_PARAM_STAGED: u64 = 8;
-
-/// Refuses networks of `numel` parameters on `device` whose host memory would not fit in
-/// `available` bytes (`None`: not known, not checked).
-pub fn check_memory(numel: i64, device: Device, available: Option<u64>) -> Result<(), AgentError> {
-    let per = if device == Device::Cpu {
-        BYTES_PER_PARAM
-    } else {
-        HOST_BYTES_PER_PARAM_STAGED
-    };
-    let need = (numel.max(0) as u64).saturating_mul(per);
-    match available {
-        Some(avail) if need > avail => Err(AgentError::Config(format!(
-            "the networks have {numel} parameters, about {:.2} GB of memory {}, more than the \
-             {:.2} GB available; use a smaller agent.hidden (or agent.trunk_dim, \
-             agent.conv_filters)",
-            need as f64 / 1e9,
-            if device == Device::Cpu {
-                "with their gradients, Adam moments and target copies"
-            } else {
-                "to make their initial values in"
-            },
-            avail as f64 / 1e9
-        ))),
-        _ => Ok(()),
-    }
-}
-
-/// Parses `auto`, `cpu`, `cuda` or `cuda:N`. `auto` is CUDA when available, else CPU;
-/// asking for CUDA where there is none is an error.
-pub fn parse_device(s: &str) -> Result<Device, AgentError> {
-    match device_name(s)? {
-        DeviceName::Auto => Ok(Device::cuda_if_available()),
-        DeviceName::Cpu => Ok(Device::Cpu),
-        DeviceName::Cuda(i) => check_device(Device::Cuda(i)),
-    }
-}
-
-/// A device as named in a config, before the machine is asked whether it has it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DeviceName {
-    /// CUDA device 0 where there is one, else the CPU.
-    Auto,
-    /// The CPU.
-    Cpu,
-    /// CUDA device N.
-    Cuda(usize),
-}
-
-/// Reads a device name (`auto`, `cpu`, `cuda`, `gpu` or `cuda:N`, any case) without asking
-/// the machine, so that a config written for another machine can be checked here.
-pub fn device_name(s: &str) -> Result<DeviceName, AgentError> {
-    let s = s.trim().to_ascii_lowercase();
-    match s.as_str() {
-        "auto" => Ok(DeviceName::Auto),
-        "cpu" => Ok(DeviceName::Cpu),
-        "cuda" | "gpu" => Ok(DeviceName::Cuda(0)),
-        _ => match s.strip_prefix("cuda:").map(str::parse::<usize>) {
-            Some(Ok(i)) => Ok(DeviceName::Cuda(i)),
-            _ => Err(AgentError::Device(format!(
-                "unknown device {s:?}; use auto, cpu, cuda or cuda:N"
-            ))),
-        },
-    }
-}
-
-/// `device` when libtorch can use it: the CPU, or a CUDA device it sees.
-pub fn check_device(device: Device) -> Result<Device, AgentError> {
-    match device {
-        Device::Cuda(i)
-            if !(tch::Cuda::is_available() && i < tch::Cuda::device_count() as usize) =>
-        {
-            Err(AgentError::Device(format!(
-                "cuda:{i} requested but libtorch sees {} CUDA device(s) (CPU-only libtorch or no GPU); use --device cpu or auto",
-                if tch::Cuda::is_available() {
-                    tch::Cuda::device_count()
-                } else {
-                    0
-                }
-            )))
-        }
-        d => Ok(d),
-    }
-}
 
 /// A CPU copy of an agent's acting weights (see [`Agent::policy_weights`]); `Send`, so it
 /// can go to the actor thread.
@@ -497,7 +291,7 @@ impl Agent {
         v
     }
 
-    fn groups_mut(&mut self) -> Vec<(&'static str, &mut Group)> {
+    pub(super) fn groups_mut(&mut self) -> Vec<(&'static str, &mut Group)> {
         let mut v = vec![("encoder", &mut self.enc), ("critic", &mut self.critic_g)];
         if let Some(g) = &mut self.actor_enc {
             v.push(("actor_encoder", g));
@@ -508,7 +302,7 @@ impl Agent {
 
     /// How many observations `obs` holds: its length over the observation size, which must
     /// divide it and be of the agent's kind (`what` names the caller in the error).
-    fn obs_count(&self, obs: ObsRef, what: &str) -> Result<usize, AgentError> {
+    pub(super) fn obs_count(&self, obs: ObsRef, what: &str) -> Result<usize, AgentError> {
         let m = self.obs.numel();
         if !obs.is_kind_of(self.obs) || obs.is_empty() || !obs.len().is_multiple_of(m) {
             return Err(AgentError::Shape(format!(
@@ -521,7 +315,7 @@ impl Agent {
         Ok(obs.len() / m)
     }
 
-    fn obs_tensor(&self, obs: ObsRef, n: usize) -> Result<Tensor, AgentError> {
+    pub(super) fn obs_tensor(&self, obs: ObsRef, n: usize) -> Result<Tensor, AgentError> {
         let b = n as i64;
         match (self.obs, obs) {
             (
@@ -593,7 +387,7 @@ impl Agent {
     }
 
     /// What the actor reads out of `(conv features, features)`.
-    fn actor_input(&self, (conv, feat): (Tensor, Tensor)) -> Tensor {
+    pub(super) fn actor_input(&self, (conv, feat): (Tensor, Tensor)) -> Tensor {
         if self.actor_trunk { conv } else { feat }
     }
 
@@ -620,174 +414,6 @@ impl Agent {
         self.ou.reset();
     }
 
-    /// One gradient update of critic (and encoder), actor and targets; fetches the stats (one
-    /// host sync). See [`Agent::update_with`].
-    pub fn update(&mut self, batch: &Batch, step: u64) -> Result<UpdateStats, AgentError> {
-        self.update_with(batch, step, true)
-    }
-
-    fn check_batch(&self, batch: &Batch) -> Result<(), AgentError> {
-        let n = batch.size;
-        let a = self.action_dim;
-        if n == 0 {
-            return Err(AgentError::Shape("empty batch".into()));
-        }
-        if self.cfg.batch_norm && n < 2 {
-            return Err(AgentError::Shape(
-                "batch norm needs batches of at least 2".into(),
-            ));
-        }
-        let chk = |what: &str, got: usize, want: usize| {
-            if got != want {
-                Err(AgentError::Shape(format!(
-                    "batch.{what}: expected {want} values, got {got}"
-                )))
-            } else {
-                Ok(())
-            }
-        };
-        chk("action", batch.action.len(), n * a)?;
-        chk("reward", batch.reward.len(), n)?;
-        chk("discount", batch.discount.len(), n)?;
-        let m = n * self.obs.numel();
-        for (what, o) in [("obs", &batch.obs), ("next_obs", &batch.next_obs)] {
-            if !o.view().is_kind_of(self.obs) {
-                return Err(AgentError::Shape(format!(
-                    "batch.{what}: expected {} observations, got {}",
-                    self.obs.kind_name(),
-                    o.view().kind_name()
-                )));
-            }
-            chk(what, o.len(), m)?;
-        }
-        Ok(())
-    }
-
-    /// One update. `fetch_stats = false` skips copying the losses to the host (the returned
-    /// stats are `None`), so on CUDA the update runs without any host synchronisation.
-    pub fn update_with(
-        &mut self,
-        batch: &Batch,
-        step: u64,
-        fetch_stats: bool,
-    ) -> Result<UpdateStats, AgentError> {
-        let actor_turn = (self.updates + 1).is_multiple_of(self.cfg.policy_delay);
-        let parts = UpdateParts {
-            critic: true,
-            actor: actor_turn,
-            targets: actor_turn,
-        };
-        self.update_parts(batch, step, parts, fetch_stats)
-    }
-
-    /// Uploads a batch: (obs, next_obs, reward, discount, action, target noise), augmenting
-    /// pixels when configured. Draws from the RNG exactly as an update does.
-    fn prepare(&mut self, batch: &Batch, step: u64) -> Result<Prepared, AgentError> {
-        self.check_batch(batch)?;
-        let n = batch.size;
-        let b = n as i64;
-        let a = self.action_dim as i64;
-        let dev = self.device;
-        let (obs, next_obs) = match (self.obs, &batch.obs, &batch.next_obs) {
-            (
-                ObsSpec::Pixels {
-                    channels,
-                    height,
-                    width,
-                },
-                Obs::Pixels(obs),
-                Obs::Pixels(next_obs),
-            ) if self.cfg.augment => {
-                let pad = self.cfg.augment_pad;
-                let (m, k) = (self.cfg.augment_m, self.cfg.augment_k);
-                let dims = [n, channels, height, width];
-                // Copy i of the observations, then copy i of the next ones: with one copy of
-                // each, the draws of one shift per image, observations first.
-                let (mut os, mut ns) = (Vec::with_capacity(m), Vec::with_capacity(k));
-                for i in 0..m.max(k) {
-                    if i < m {
-                        let sh = augment::draw_shifts(&mut self.rng, n, pad);
-                        os.push(augment::random_shift_tensor(obs, dims, &sh, pad, dev));
-                    }
-                    if i < k {
-                        let sh = augment::draw_shifts(&mut self.rng, n, pad);
-                        ns.push(augment::random_shift_tensor(next_obs, dims, &sh, pad, dev));
-                    }
-                }
-                let join = |mut v: Vec<Tensor>| {
-                    if v.len() == 1 {
-                        v.pop().unwrap()
-                    } else {
-                        Tensor::cat(&v, 0)
-                    }
-                };
-                (join(os), join(ns))
-            }
-            _ => (
-                self.obs_tensor(batch.obs.view(), n)?,
-                self.obs_tensor(batch.next_obs.view(), n)?,
-            ),
-        };
-        // Small per-sample inputs in one upload: reward, discount, action, target noise.
-        let smoothing = self.cfg.target_noise > 0.0;
-        // One draw of the smoothing noise per copy of the next observations.
-        let copies = (next_obs.size()[0] / b) as usize;
-        let mut small = Vec::with_capacity(n * (2 + (1 + copies) * self.action_dim));
-        small.extend_from_slice(&batch.reward);
-        small.extend_from_slice(&batch.discount);
-        small.extend_from_slice(&batch.action);
-        if smoothing {
-            let sd = if self.cfg.target_noise_follows_schedule {
-                self.exploration_std(step)
-            } else {
-                self.cfg.target_noise
-            };
-            let c = self.cfg.target_noise_clip;
-            for _ in 0..copies * n * self.action_dim {
-                small.push((sd * self.rng.normal()).clamp(-c, c) as f32);
-            }
-        }
-        let small = Tensor::from_slice(&small).to_device(dev);
-        let kb = copies as i64 * b;
-        Ok(Prepared {
-            n: b,
-            obs,
-            next_obs,
-            reward: small.narrow(0, 0, b).view([b, 1]),
-            discount: small.narrow(0, b, b).view([b, 1]),
-            action: small.narrow(0, 2 * b, b * a).view([b, a]),
-            target_noise: smoothing.then(|| small.narrow(0, 2 * b + b * a, kb * a).view([kb, a])),
-        })
-    }
-
-    /// `y = reward_scale * r + discount * min_i Q'_i(s', clamp(mu'(s') + noise))`, no graph;
-    /// with several shifted copies of `s'` (`augment_k`), the mean over them of the second term.
-    fn target_of(&self, p: &Prepared) -> Tensor {
-        tch::no_grad(|| {
-            let (nconv, nf) = self
-                .encoder
-                .forward_both(&self.enc.target, &p.next_obs, false);
-            let nfa = match &self.actor_enc {
-                Some(g) => self.encoder.forward(&g.target, &p.next_obs, false),
-                None => self.actor_input((nconv, nf.shallow_clone())),
-            };
-            let mut na = self.actor.forward(&self.actor_g.target, &nfa, None, false);
-            if let Some(t) = &p.target_noise {
-                na = (na + t).clamp(-1.0, 1.0);
-            }
-            let qs = self.critic.all(&self.critic_g.target, &nf, &na, false);
-            let mut tq = qs
-                .iter()
-                .skip(1)
-                .fold(qs[0].shallow_clone(), |m, q| m.minimum(q));
-            let copies = tq.size()[0] / p.n;
-            if copies > 1 {
-                tq = tq.view([copies, p.n, 1]).mean_dim(0, false, Kind::Float);
-            }
-            &p.reward * self.cfg.reward_scale + &p.discount * tq
-        })
-    }
-
     /// The actor's output before its tanh for a batch of observations (online networks,
     /// evaluation mode): how deep in saturation the policy is. For tests and diagnostics.
     pub fn actor_pre_tanh(&self, obs: ObsRef) -> Result<Vec<f32>, AgentError> {
@@ -799,36 +425,13 @@ impl Agent {
 
     /// The online policy's pre-tanh output for a batch of observations, evaluation mode, no
     /// graph (acting, diagnostics).
-    fn policy_pre_tanh(&self, x: &Tensor) -> Tensor {
+    pub(super) fn policy_pre_tanh(&self, x: &Tensor) -> Tensor {
         tch::no_grad(|| {
             let enc = self.actor_enc.as_ref().unwrap_or(&self.enc);
             let f = self.actor_input(self.encoder.forward_both(&enc.online, x, false));
             self.actor
                 .forward_pre(&self.actor_g.online, &f, None, false)
         })
-    }
-
-    /// The TD targets the next update would regress on (one per sample; consumes RNG draws
-    /// like an update does). For tests and diagnostics.
-    pub fn td_target(&mut self, batch: &Batch, step: u64) -> Result<Vec<f32>, AgentError> {
-        Ok(self.td_target_with_noise(batch, step)?.0)
-    }
-
-    /// [`Agent::td_target`] and the target smoothing noise it drew, `augment_k * n *
-    /// action_dim` clipped values added to mu'(s') of each copy of s' in turn (empty without
-    /// smoothing). For tests that recompute the target.
-    pub fn td_target_with_noise(
-        &mut self,
-        batch: &Batch,
-        step: u64,
-    ) -> Result<(Vec<f32>, Vec<f32>), AgentError> {
-        let p = self.prepare(batch, step)?;
-        let y = self.target_of(&p);
-        let noise = match &p.target_noise {
-            Some(t) => Vec::try_from(t.to_device(Device::Cpu).reshape([-1]))?,
-            None => Vec::new(),
-        };
-        Ok((Vec::try_from(y.to_device(Device::Cpu).view([-1]))?, noise))
     }
 
     /// Q(s, a) of the online first critic head in evaluation mode, for a batch of `n`
@@ -890,144 +493,6 @@ impl Agent {
             .to_device(self.device);
         let q = tch::no_grad(|| self.critic.q1(&self.critic_g.online, &f, &a, false));
         Ok(Vec::try_from(q.to_device(Device::Cpu).view([-1]))?)
-    }
-
-    /// An update with chosen parts: the critic (and its encoder) step, the actor step, the soft
-    /// target update. [`Agent::update_with`] picks them from `policy_delay`; calling the parts
-    /// separately is for tests of gradient routing.
-    #[doc(hidden)]
-    pub fn update_parts(
-        &mut self,
-        batch: &Batch,
-        step: u64,
-        parts: UpdateParts,
-        fetch_stats: bool,
-    ) -> Result<UpdateStats, AgentError> {
-        let p = self.prepare(batch, step)?;
-        let critic = parts.critic.then(|| self.critic_step(&p));
-        self.updates += 1;
-        let (closs, q_mean, feat) = match critic {
-            Some(c) => (Some(c.loss), Some(c.q_mean), Some(c.features)),
-            None => (None, None, None),
-        };
-        let aloss = parts.actor.then(|| self.actor_step(&p, feat));
-        if parts.targets {
-            self.soft_update_targets();
-        }
-
-        if !fetch_stats {
-            return Ok(UpdateStats::none());
-        }
-        // One host copy for all the stats that were computed.
-        let have = [closs.is_some(), aloss.is_some(), q_mean.is_some()];
-        let computed: Vec<Tensor> = [closs, aloss, q_mean].into_iter().flatten().collect();
-        let mut v = if computed.is_empty() {
-            Vec::new()
-        } else {
-            Vec::<f32>::try_from(Tensor::stack(&computed, 0).to_device(Device::Cpu))?
-        }
-        .into_iter();
-        let mut next = |h: bool| if h { v.next() } else { None };
-        Ok(UpdateStats {
-            critic_loss: next(have[0]),
-            actor_loss: next(have[1]),
-            q_mean: next(have[2]),
-        })
-    }
-
-    /// The critic's gradient step (critic and its encoder) on the TD target of `p`.
-    fn critic_step(&mut self, p: &Prepared) -> CriticStep {
-        let mut y = self.target_of(p);
-        let (conv, f) = self.encoder.forward_both(&self.enc.online, &p.obs, true);
-        // Several shifted copies of the observations (`augment_m`): each copy regresses on the
-        // same target with the same action.
-        let copies = p.obs.size()[0] / p.n;
-        let action = if copies > 1 {
-            y = y.repeat([copies, 1]);
-            p.action.repeat([copies, 1])
-        } else {
-            p.action.shallow_clone()
-        };
-        let qs = self.critic.all(&self.critic_g.online, &f, &action, true);
-        let mut loss = qs[0].mse_loss(&y, tch::Reduction::Mean);
-        for q in &qs[1..] {
-            loss += q.mse_loss(&y, tch::Reduction::Mean);
-        }
-        let q_mean = qs[0].detach().mean(Kind::Float);
-        let mut g =
-            ParamSet::flat_grad_of(&loss, &[&self.enc.online, &self.critic_g.online]).into_iter();
-        let (ge, gc) = (g.next().flatten(), g.next().flatten());
-        self.enc.step(ge);
-        self.critic_g.step(gc);
-        // The actor reads the first copy.
-        let (conv, f) = if copies > 1 {
-            (conv.narrow(0, 0, p.n), f.narrow(0, 0, p.n))
-        } else {
-            (conv, f)
-        };
-        CriticStep {
-            loss: loss.detach(),
-            q_mean,
-            features: (conv.detach(), f.detach()),
-        }
-    }
-
-    /// The actor's gradient step (actor, and its own encoder if separate) on `-Q(s, mu(s))`
-    /// plus the pre-tanh penalty. `features` are the critic encoder's (conv, features) of
-    /// `p.obs` when the critic step computed them this update; otherwise they are computed
-    /// here. Returns the (detached) loss.
-    fn actor_step(&mut self, p: &Prepared, features: Option<(Tensor, Tensor)>) -> Tensor {
-        // The first shifted copy of the observations.
-        let obs = p.obs.narrow(0, 0, p.n);
-        let (conv, fd) = match features {
-            Some(f) => f,
-            None => tch::no_grad(|| self.encoder.forward_both(&self.enc.online, &obs, true)),
-        };
-        let fa = match &self.actor_enc {
-            Some(g) => self.encoder.forward(&g.online, &obs, true),
-            None => self.actor_input((conv, fd.shallow_clone())),
-        };
-        let pre = self
-            .actor
-            .forward_pre(&self.actor_g.online, &fa, None, true);
-        let mu = pre.tanh();
-        let q = self.critic.q1(&self.critic_g.online, &fd, &mu, true);
-        let mut loss = -q.mean(Kind::Float);
-        if self.cfg.actor_pre_tanh_l2 > 0.0 {
-            // Keeps the tanh out of deep saturation, where dQ/da * (1 - mu^2) vanishes but
-            // Adam's normalisation still steps the actor further out (SAC v1's 1e-3 mean
-            // regulariser on the pre-tanh mean).
-            loss += pre.square().mean(Kind::Float) * self.cfg.actor_pre_tanh_l2;
-        }
-        match &mut self.actor_enc {
-            Some(ae) => {
-                let mut g =
-                    ParamSet::flat_grad_of(&loss, &[&ae.online, &self.actor_g.online]).into_iter();
-                let (g1, g2) = (g.next().flatten(), g.next().flatten());
-                ae.step(g1);
-                self.actor_g.step(g2);
-            }
-            None => {
-                let g = ParamSet::flat_grad_of(&loss, &[&self.actor_g.online])
-                    .pop()
-                    .flatten();
-                self.actor_g.step(g);
-            }
-        }
-        loss.detach()
-    }
-
-    /// Soft update of every group's target towards its online parameters, at the group's
-    /// [`AgentConfig::target_rate`]: `encoder_tau` for the encoders when set, else `tau`.
-    fn soft_update_targets(&mut self) {
-        let rates: Vec<f64> = self
-            .groups()
-            .iter()
-            .map(|(name, _)| self.cfg.target_rate(name))
-            .collect();
-        for ((_, g), rate) in self.groups_mut().into_iter().zip(rates) {
-            g.soft_update(rate);
-        }
     }
 
     /// The groups [`Agent::act`] reads: the encoder the actor uses, and the actor.

@@ -20,7 +20,8 @@ use std::time::Instant;
 use indicatif::ProgressBar;
 use tch::Device;
 
-use super::{Outcome, TrainError, Trainer, current_observation, episode_seed, frame_of};
+use super::episode::{current_observation, episode_seed, frame_of};
+use super::{Outcome, TrainError, Trainer};
 use crate::agent::{Agent, AgentConfig, PolicyWeights};
 use crate::env::{Env, EnvConfig, EnvSnapshot};
 use crate::obs::Obs;
