@@ -9,7 +9,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use ddpg_pixels::env::{Env, EnvConfig, ObsMode};
-use ddpg_pixels::render::{GlChoice, RenderQuality, Renderer};
+use ddpg_pixels::render::{GlChoice, RenderLook, Renderer};
 use std::hint::black_box;
 
 fn step_loop(env: &mut Env, a: &mut f32) {
@@ -37,7 +37,7 @@ fn benches(c: &mut Criterion) {
     for (gl, name) in [(GlChoice::Egl, "egl"), (GlChoice::Osmesa, "osmesa")] {
         let mut env = Env::new(EnvConfig {
             gl,
-            quality: RenderQuality::Cheap,
+            look: RenderLook::Cheap,
             ..Default::default()
         })
         .unwrap();
@@ -48,7 +48,7 @@ fn benches(c: &mut Criterion) {
     }
     let mut env8 = Env::new(EnvConfig {
         action_repeat: 8,
-        quality: RenderQuality::Cheap,
+        look: RenderLook::Cheap,
         ..Default::default()
     })
     .unwrap();
@@ -57,7 +57,7 @@ fn benches(c: &mut Criterion) {
         b.iter(|| step_loop(&mut env8, &mut a))
     });
 
-    for (q, name) in [(RenderQuality::Cheap, "cheap"), (RenderQuality::Dmc, "dmc")] {
+    for (q, name) in [(RenderLook::Cheap, "cheap"), (RenderLook::Dmc, "dmc")] {
         for (gl, gname) in [(GlChoice::Egl, "egl"), (GlChoice::Osmesa, "osmesa")] {
             let mut env = Env::new(EnvConfig {
                 obs: ObsMode::State,
@@ -101,7 +101,7 @@ fn task_group(c: &mut Criterion, name: &str, obs: ObsMode) {
             obs,
             action_repeat: 1,
             gl: GlChoice::Egl,
-            quality: RenderQuality::Cheap,
+            look: RenderLook::Cheap,
             ..Default::default()
         })
         .unwrap();

@@ -38,7 +38,7 @@ OUT="$(mktemp -d /tmp/dmc-check.XXXXXX)"
 dirs=()
 trace() { # trace TASK [FLAGS...]
   local t=$1; shift
-  "$BIN" trace "$t" --seed "$SEED" --quality "$QUALITY" --gl "$GL" --out "$OUT/$t" "$@" > /dev/null
+  "$BIN" trace "$t" --seed "$SEED" --look "$QUALITY" --gl "$GL" --out "$OUT/$t" "$@" > /dev/null
   dirs+=("$OUT/$t")
 }
 if [ "${1:-}" = --rewarding ]; then

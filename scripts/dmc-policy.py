@@ -17,7 +17,7 @@ with numpy alone (no torch, no safetensors package), loads the task with dm_cont
 
 POLICY is a policy.safetensors file, a checkpoint directory holding one, or a run directory
 (its checkpoints/latest). Pixels are rendered in the look the file records (`env.look`):
-`cheap` (shadowsize 0 and offsamples 0, what `quality = auto` picks on a software renderer)
+`cheap` (shadowsize 0 and offsamples 0, what `look = auto` picks on a software renderer)
 or `dmc` (the suite's own); `--look` sets it for files that do not record it (cheap if not
 given) and must agree with a file that does. Episode k resets an env seeded with S + k, so the
 same S gives the same episodes.

@@ -9,7 +9,7 @@
 #   scripts/dmc-policy.sh RUN...
 #   EPISODES=N SEED=S LOOK=cheap|dmc VENV=DIR GL=egl|osmesa scripts/dmc-policy.sh RUN...
 # Pixels are rendered in the look the policy file records; LOOK (cheap: shadowsize 0 and
-# offsamples 0, what `quality = auto` picks on a software renderer; or dmc) is for files
+# offsamples 0, what `look = auto` picks on a software renderer; or dmc) is for files
 # written before the look was recorded, cheap if not given.
 set -euo pipefail
 cd "$(dirname "$0")/.."

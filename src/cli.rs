@@ -112,7 +112,8 @@ pub struct TrainArgs {
     /// 2016) [default: default].
     #[arg(long, value_parser = parse_value::<Preset>)]
     pub preset: Option<Preset>,
-    /// Environment (physics) steps to train for, whatever the action repeat [preset: 100000].
+    /// Env steps (control steps, 1000 per episode) to train for, whatever the action repeat
+    /// [preset: 100000].
     #[arg(long)]
     pub steps: Option<u64>,
     /// Seed of networks, exploration, replay sampling and episode starts [default: 1].

@@ -12,7 +12,7 @@
 //! - `qpos`, `qvel`, `qacc_warmstart`, `obs` (the state observation) and `reward` after each env
 //!   step;
 //! - `frame_SSSS.rgb`: at each of `frame_steps` (0 = after reset), camera 0's 64x64 frame as
-//!   raw RGB bytes, row-major, in the look the trace names (`quality`).
+//!   raw RGB bytes, row-major, in the look the trace names (`look`).
 //!
 //! Env steps are control steps here: the action repeat is 1.
 
@@ -23,7 +23,7 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
 use crate::env::{Env, EnvConfig, EnvError, ObsMode, chw_to_hwc};
-use crate::render::{GlChoice, RenderQuality};
+use crate::render::{GlChoice, RenderLook};
 
 /// Frame side of a trace.
 pub const TRACE_IMAGE_SIZE: usize = 64;
@@ -43,7 +43,7 @@ pub struct TraceOptions {
     /// GL back end.
     pub gl: GlChoice,
     /// Render look.
-    pub quality: RenderQuality,
+    pub look: RenderLook,
     /// Output directory (created).
     pub out: PathBuf,
     /// Start state to set after the seeded reset (`qpos`, `qvel`; empty: the reset's own), so
@@ -67,7 +67,7 @@ struct TraceFile {
     task: String,
     seed: u64,
     sub_steps: usize,
-    quality: String,
+    look: String,
     frame_steps: Vec<usize>,
     model: std::collections::BTreeMap<&'static str, Vec<f64>>,
     start: Start,
@@ -140,7 +140,7 @@ pub fn write_trace(opts: &TraceOptions) -> Result<usize, TraceError> {
         image_size: TRACE_IMAGE_SIZE,
         render_every_repeat: false,
         gl: opts.gl,
-        quality: opts.quality,
+        look: opts.look,
     };
     let mut env = Env::new(cfg)?;
     if opts.out.exists() && !opts.out.is_dir() {
@@ -226,7 +226,7 @@ pub fn write_trace(opts: &TraceOptions) -> Result<usize, TraceError> {
         task: opts.task.clone(),
         seed: opts.seed,
         sub_steps: env.task().sub_steps(),
-        quality: format!("{:?}", opts.quality).to_lowercase(),
+        look: format!("{:?}", opts.look).to_lowercase(),
         frame_steps: frame_steps.clone(),
         model,
         start,
@@ -283,8 +283,8 @@ pub struct TraceArgs {
     #[arg(long)]
     pub gl: Option<GlChoice>,
     /// Render look: dmc (dm_control's) or cheap.
-    #[arg(long, default_value = "dmc")]
-    pub quality: RenderQuality,
+    #[arg(long, alias = "quality", default_value = "dmc")]
+    pub look: RenderLook,
     /// Start from these joint positions (comma-separated, all of the model's qpos) instead
     /// of the reset's; the reset still seeds the rest of the episode (e.g. a target).
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
@@ -304,7 +304,7 @@ pub fn run(args: &TraceArgs) -> Result<(), crate::cli::CliError> {
         steps: args.steps,
         frame_steps: args.frames.clone(),
         gl: GlChoice::resolve(args.gl).map_err(|e| CliError::Input(e.to_string()))?,
-        quality: args.quality,
+        look: args.look,
         out: args.out.clone(),
         start_qpos: args.qpos.clone(),
         start_qvel: args.qvel.clone(),

@@ -1813,7 +1813,7 @@ fn env_info(task: &str, action_repeat: usize) -> policy_file::EnvInfo {
         render_every_repeat: false,
         action_low: vec![-1.0],
         action_high: vec![1.0],
-        look: Some(ddpg_pixels::render::RenderQuality::Cheap),
+        look: Some(ddpg_pixels::render::RenderLook::Cheap),
     }
 }
 
@@ -1842,7 +1842,7 @@ fn description_differences_name_what_changes_how_the_policy_acts() {
     let mut other = info.clone();
     other.action_repeat = 4;
     other.task = "cartpole_balance".into();
-    other.look = Some(ddpg_pixels::render::RenderQuality::Dmc);
+    other.look = Some(ddpg_pixels::render::RenderLook::Dmc);
     let built = policy_file::describe(&a, Some(&other));
     let d = policy_file::description_differences(&saved, &built);
     let keys: Vec<&str> = d.iter().map(|(k, _, _)| k.as_str()).collect();
@@ -1886,7 +1886,7 @@ fn description_differences_name_what_changes_how_the_policy_acts() {
 #[test]
 fn the_trained_look_is_kept_where_the_settings_say_auto() {
     use ddpg_pixels::env::{EnvConfig, ObsMode};
-    use ddpg_pixels::render::RenderQuality as Q;
+    use ddpg_pixels::render::RenderLook as Q;
     use ddpg_pixels::train::playback::keep_trained_look;
     let desc = |look: Option<&str>| {
         let mut env = serde_json::json!({"task": "cartpole_swingup"});
@@ -1895,28 +1895,28 @@ fn the_trained_look_is_kept_where_the_settings_say_auto() {
         }
         serde_json::json!({ "env": env })
     };
-    let pixels = |quality| EnvConfig {
+    let pixels = |look| EnvConfig {
         obs: ObsMode::Pixels,
-        quality,
+        look,
         ..Default::default()
     };
     for (saved, want) in [("dmc", Q::Dmc), ("cheap", Q::Cheap)] {
         let mut e = pixels(Q::Auto);
         keep_trained_look(&mut e, Some(&desc(Some(saved))));
-        assert_eq!(e.quality, want);
+        assert_eq!(e.look, want);
     }
     let mut e = pixels(Q::Cheap);
     keep_trained_look(&mut e, Some(&desc(Some("dmc"))));
-    assert_eq!(e.quality, Q::Cheap, "a look the settings name stays");
+    assert_eq!(e.look, Q::Cheap, "a look the settings name stays");
     for d in [Some(desc(None)), Some(desc(Some("bogus"))), None] {
         let mut e = pixels(Q::Auto);
         keep_trained_look(&mut e, d.as_ref());
-        assert_eq!(e.quality, Q::Auto, "{d:?}");
+        assert_eq!(e.look, Q::Auto, "{d:?}");
     }
     let mut e = EnvConfig {
         obs: ObsMode::State,
         ..Default::default()
     };
     keep_trained_look(&mut e, Some(&desc(Some("dmc"))));
-    assert_eq!(e.quality, Q::Auto, "state runs render nothing");
+    assert_eq!(e.look, Q::Auto, "state runs render nothing");
 }

@@ -100,9 +100,9 @@ fn check_run_dir(dir: &Path, steps: u64) {
     assert_eq!(env["frame_stack"], cfg.env.frame_stack, "{env}");
     // config.toml names the look the run rendered in, not `auto`, for resumes and evals on
     // other machines
-    match (cfg.env.obs, cfg.env.quality) {
+    match (cfg.env.obs, cfg.env.look) {
         (ddpg_pixels::env::ObsMode::State, _) => assert!(env.get("look").is_none(), "{env}"),
-        (_, ddpg_pixels::render::RenderQuality::Auto) => panic!("look left to `auto`: {env}"),
+        (_, ddpg_pixels::render::RenderLook::Auto) => panic!("look left to `auto`: {env}"),
         (_, q) => assert_eq!(env["look"], serde_json::to_value(q).unwrap(), "{env}"),
     }
     // the video: one frame at reset and one per agent step, at the configured size
@@ -1772,4 +1772,55 @@ fn a_busy_machine_takes_threads_away() {
     );
     assert_eq!(lo, 1, "{s}");
     assert!(hi >= lo && hi as usize <= cores.max(1), "{s}");
+}
+
+/// A run directory written under the earlier names of two keys, `env.quality` (now `env.look`)
+/// in config.toml and the env snapshot's `physics_steps` (now `env_steps`) in a mid-episode
+/// checkpoint, still evaluates and resumes.
+#[test]
+fn run_directories_with_earlier_key_names_still_load() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    // 1500 env steps: the last checkpoint is half way through the second episode.
+    let o = run(&[
+        "train",
+        "cartpole_swingup",
+        "--obs",
+        "state",
+        "--smoke",
+        "--out",
+        d,
+        "--quiet",
+        "--set",
+        "steps=1500",
+        "--set",
+        "eval_every=1500",
+        "--set",
+        "checkpoint_every=1500",
+    ]);
+    assert_exit(&o, 0, &["done: 1500 env steps"]);
+    let p = dir.join("config.toml");
+    let text = std::fs::read_to_string(&p).unwrap();
+    assert!(text.contains("\nlook = \""), "{text}");
+    std::fs::write(&p, text.replace("\nlook = \"", "\nquality = \"")).unwrap();
+    let trainer = dir.join("checkpoints/latest/trainer.json");
+    let state = std::fs::read_to_string(&trainer).unwrap();
+    assert!(state.contains("\"env_steps\""), "no env snapshot: {state}");
+    std::fs::write(
+        &trainer,
+        state.replace("\"env_steps\"", "\"physics_steps\""),
+    )
+    .unwrap();
+    assert_exit(&run(&["eval", d, "--episodes", "1"]), 0, &["return"]);
+    assert_exit(
+        &run(&["eval", d, "--checkpoint", "latest", "--episodes", "1"]),
+        0,
+        &["return"],
+    );
+    assert_exit(
+        &run(&["train", "--resume", d, "--steps", "2000", "--quiet"]),
+        0,
+        &["done: 2000 env steps"],
+    );
 }

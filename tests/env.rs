@@ -2,7 +2,7 @@
 
 use ddpg_pixels::env::cartpole::Cartpole;
 use ddpg_pixels::env::{Env, EnvConfig, EnvError, Obs, ObsMode, ObsSpec};
-use ddpg_pixels::render::{GlChoice, RenderQuality};
+use ddpg_pixels::render::{GlChoice, RenderLook};
 
 fn state_env(task: &str, repeat: usize) -> Env {
     Env::new(EnvConfig {
@@ -18,7 +18,7 @@ fn pixel_env(gl: GlChoice, size: usize) -> Env {
     Env::new(EnvConfig {
         gl,
         image_size: size,
-        quality: RenderQuality::Cheap,
+        look: RenderLook::Cheap,
         ..Default::default()
     })
     .unwrap()
@@ -375,7 +375,7 @@ fn render_every_repeat_stacks_one_frame_per_repeat() {
         action_repeat: 4,
         frame_stack: 4,
         render_every_repeat: true,
-        quality: RenderQuality::Cheap,
+        look: RenderLook::Cheap,
         ..Default::default()
     };
     assert!(
@@ -541,7 +541,7 @@ fn action_repeat_that_does_not_divide_the_episode() {
         }
     }
     assert_eq!(
-        (n, env.physics_steps(), env.episode_agent_steps()),
+        (n, env.env_steps(), env.episode_agent_steps()),
         (334, 1000, 334)
     );
 }
@@ -611,7 +611,7 @@ fn pendulum(obs: ObsMode) -> Env {
         task: "pendulum_swingup".into(),
         obs,
         action_repeat: 1,
-        quality: RenderQuality::Cheap,
+        look: RenderLook::Cheap,
         image_size: 64,
         ..Default::default()
     })

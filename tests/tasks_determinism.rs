@@ -3,7 +3,7 @@
 //! episode.
 
 use ddpg_pixels::env::{Env, EnvConfig, ObsMode, task_names};
-use ddpg_pixels::render::{GlChoice, RenderQuality};
+use ddpg_pixels::render::{GlChoice, RenderLook};
 
 fn make(task: &str, obs: ObsMode) -> Env {
     Env::new(EnvConfig {
@@ -11,7 +11,7 @@ fn make(task: &str, obs: ObsMode) -> Env {
         obs,
         action_repeat: 2,
         image_size: 64,
-        quality: RenderQuality::Cheap,
+        look: RenderLook::Cheap,
         gl: GlChoice::Auto,
         ..Default::default()
     })

@@ -6,7 +6,7 @@ use ddpg_pixels::env::cheetah::Cheetah;
 use ddpg_pixels::env::finger::Finger;
 use ddpg_pixels::env::walker::Walker;
 use ddpg_pixels::env::{Env, EnvConfig, ObsMode, ObsSpec, mujoco_log};
-use ddpg_pixels::render::{GlChoice, RenderQuality};
+use ddpg_pixels::render::{GlChoice, RenderLook};
 use mujoco_rs::mujoco_c::mjtDisableBit;
 use mujoco_rs::prelude::{MjtCamLight, MjtObjBase};
 
@@ -20,7 +20,7 @@ fn make(task: &str, obs: ObsMode, action_repeat: usize) -> Env {
         action_repeat,
         image_size: 64,
         gl: GlChoice::Auto,
-        quality: RenderQuality::Cheap,
+        look: RenderLook::Cheap,
         ..Default::default()
     })
     .unwrap()
@@ -173,7 +173,7 @@ fn episodes_are_1000_steps() {
             env.step(&zero).is_err(),
             "{task}: stepped past the time limit"
         );
-        assert_eq!(env.physics_steps(), 1000, "{task}");
+        assert_eq!(env.env_steps(), 1000, "{task}");
         assert_close(env.physics().time(), seconds, 1e-6, task);
         let repeat = env.task().default_action_repeat(true);
         let shorter = make(task, ObsMode::State, repeat);

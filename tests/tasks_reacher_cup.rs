@@ -7,7 +7,7 @@ use std::f64::consts::PI;
 use ddpg_pixels::env::ball_in_cup::BallInCup;
 use ddpg_pixels::env::reacher::{BIG_TARGET, Reacher, SMALL_TARGET};
 use ddpg_pixels::env::{Env, EnvConfig, ObsMode, ObsSpec, Task, load_model};
-use ddpg_pixels::render::{GlChoice, Physics, RenderQuality};
+use ddpg_pixels::render::{GlChoice, Physics, RenderLook};
 use mujoco_rs::mujoco_c::mjtDisableBit;
 use mujoco_rs::prelude::{MjData, MjModel, MjtObjBase};
 use rand::SeedableRng;
@@ -21,7 +21,7 @@ fn make(task: &str, obs: ObsMode, repeat: usize) -> Env {
         obs,
         action_repeat: repeat,
         image_size: 64,
-        quality: RenderQuality::Cheap,
+        look: RenderLook::Cheap,
         gl: GlChoice::Auto,
         ..Default::default()
     })
@@ -370,7 +370,7 @@ fn reacher_episode_and_sub_steps() {
     env.step(&[0.3, -0.3]).unwrap();
     assert!((time(&env) - 0.02).abs() < 1e-12, "time {}", time(&env));
     let n = 1 + steps_to_episode_end(&mut env, &[0.3, -0.3]);
-    assert_eq!((n, env.physics_steps()), (1000, 1000));
+    assert_eq!((n, env.env_steps()), (1000, 1000));
     assert!((time(&env) - 20.0).abs() < 1e-9, "time {}", time(&env));
     assert!(env.step(&[0.0, 0.0]).is_err());
     assert_eq!(
@@ -655,7 +655,7 @@ fn cup_episode_and_sub_steps() {
     );
     assert!((time(&env) - 0.02).abs() < 1e-12);
     let n = 1 + steps_to_episode_end(&mut env, &[0.2, -0.2]);
-    assert_eq!((n, env.physics_steps()), (1000, 1000));
+    assert_eq!((n, env.env_steps()), (1000, 1000));
     assert!((time(&env) - 20.0).abs() < 1e-9, "time {}", time(&env));
     assert!(env.step(&[0.0, 0.0]).is_err());
     assert_eq!(

@@ -8,7 +8,7 @@ use super::optim::Adam;
 use super::params::ParamSet;
 
 /// Online network, its soft-updated target and its optimiser.
-pub struct Group {
+pub struct ParamGroup {
     /// Trained parameters.
     pub online: ParamSet,
     /// Target copy.
@@ -17,7 +17,7 @@ pub struct Group {
     pub adam: Adam,
 }
 
-impl Group {
+impl ParamGroup {
     pub(super) fn new(online: ParamSet, lr: f64, cfg: &AgentConfig, wd: f64) -> Self {
         let target = online.target_copy();
         let adam = Adam::new(
@@ -28,7 +28,7 @@ impl Group {
             cfg.adam_eps,
             wd,
         );
-        Group {
+        ParamGroup {
             online,
             target,
             adam,

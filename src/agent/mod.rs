@@ -43,7 +43,7 @@ pub use checks::{
     BYTES_PER_PARAM, DeviceName, check_conv_stack, check_device, check_memory, device_name,
     parse_device,
 };
-pub use group::Group;
+pub use group::ParamGroup;
 pub use update::{UpdateParts, UpdateStats};
 
 /// Errors of the agent module.
@@ -96,11 +96,11 @@ pub struct Agent {
     critic: Critic,
     actor: Mlp,
     /// Encoder trained by the critic (shared with the actor unless `separate_encoders`).
-    enc: Group,
-    critic_g: Group,
+    enc: ParamGroup,
+    critic_g: ParamGroup,
     /// The actor's own encoder (`separate_encoders` only).
-    actor_enc: Option<Group>,
-    actor_g: Group,
+    actor_enc: Option<ParamGroup>,
+    actor_g: ParamGroup,
     compute_kind: Kind,
     /// The actor has its own trunk and reads the (detached) conv features.
     actor_trunk: bool,
@@ -192,8 +192,8 @@ impl Agent {
             .fold(0i64, |n, b| n.saturating_add(b.numel()));
         check_memory(numel, device, crate::hw::mem_available())?;
 
-        let enc = Group::new(be.build(&mut rng, device), cfg.critic_lr, cfg, 0.0);
-        let critic_g = Group::new(
+        let enc = ParamGroup::new(be.build(&mut rng, device), cfg.critic_lr, cfg, 0.0);
+        let critic_g = ParamGroup::new(
             bc.build(&mut rng, device),
             cfg.critic_lr,
             cfg,
@@ -201,8 +201,8 @@ impl Agent {
         );
         let actor_enc = b_actor_enc
             .take()
-            .map(|b| Group::new(b.build(&mut rng, device), cfg.actor_lr, cfg, 0.0));
-        let actor_g = Group::new(ba.build(&mut rng, device), cfg.actor_lr, cfg, 0.0);
+            .map(|b| ParamGroup::new(b.build(&mut rng, device), cfg.actor_lr, cfg, 0.0));
+        let actor_g = ParamGroup::new(ba.build(&mut rng, device), cfg.actor_lr, cfg, 0.0);
 
         Ok(Agent {
             cfg: cfg.clone(),
@@ -255,7 +255,7 @@ impl Agent {
     }
 
     /// The parameter groups as `(name, group)`: `encoder`, `critic`, [`actor_encoder`], `actor`.
-    pub fn groups(&self) -> Vec<(&'static str, &Group)> {
+    pub fn groups(&self) -> Vec<(&'static str, &ParamGroup)> {
         let mut v = vec![("encoder", &self.enc), ("critic", &self.critic_g)];
         if let Some(g) = &self.actor_enc {
             v.push(("actor_encoder", g));
@@ -291,7 +291,7 @@ impl Agent {
         v
     }
 
-    pub(super) fn groups_mut(&mut self) -> Vec<(&'static str, &mut Group)> {
+    pub(super) fn groups_mut(&mut self) -> Vec<(&'static str, &mut ParamGroup)> {
         let mut v = vec![("encoder", &mut self.enc), ("critic", &mut self.critic_g)];
         if let Some(g) = &mut self.actor_enc {
             v.push(("actor_encoder", g));
@@ -496,7 +496,7 @@ impl Agent {
     }
 
     /// The groups [`Agent::act`] reads: the encoder the actor uses, and the actor.
-    fn policy_groups(&self) -> [&Group; 2] {
+    fn policy_groups(&self) -> [&ParamGroup; 2] {
         [self.actor_enc.as_ref().unwrap_or(&self.enc), &self.actor_g]
     }
 
@@ -617,7 +617,7 @@ mod tests {
         // than the 2.9 TB these networks would take.
         let cfg = AgentConfig {
             hidden: vec![200_000, 200_000],
-            ..AgentConfig::preset(config::Preset::Default, false)
+            ..AgentConfig::preset(Preset::Default, false)
         };
         if crate::hw::mem_available().is_some_and(|a| a < 2_000_000_000_000) {
             let obs = ObsSpec::State { dim: 5 };

@@ -17,7 +17,7 @@ use tch::{Device, Kind, Tensor};
 
 use super::config::PixelRange;
 use super::{Agent, AgentConfig, AgentError, ObsSpec};
-use crate::render::RenderQuality;
+use crate::render::RenderLook;
 
 /// The metadata key holding the JSON description.
 pub const METADATA_KEY: &str = "ddpg_pixels";
@@ -53,7 +53,7 @@ pub struct EnvInfo {
     /// The look the frames were rendered in, `cheap` or `dmc` (pixels; absent in older files
     /// and for state).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub look: Option<RenderQuality>,
+    pub look: Option<RenderLook>,
 }
 
 impl EnvInfo {

@@ -73,7 +73,7 @@ impl Anchor {
 
     /// Its scores at `step` by the rule of [`value_at`]: each seed's last score at or before
     /// `step` and at most `step / 20` before it.
-    pub fn value_at(&self, step: u64) -> Option<stats::Summary> {
+    pub fn value_at(&self, step: u64) -> Option<stats::SeedScores> {
         let vals: Vec<f64> = self
             .seeds
             .iter()
@@ -82,7 +82,7 @@ impl Anchor {
                 (at + step / 20 >= step).then_some(v)
             })
             .collect();
-        stats::Summary::of(vals)
+        stats::SeedScores::of(vals)
     }
 }
 

@@ -6,14 +6,14 @@ use std::path::{Path, PathBuf};
 
 use crate::report::plot::Curve;
 use crate::report::{EvalRow, read_eval_rows_counted, stats};
-use crate::train::Summary;
+use crate::train::RunSummary;
 use crate::train::config::TrainConfig;
 
 use super::*;
 
 /// One group of runs in a comparison (same task, observation mode, preset and settings).
 #[derive(Debug, Clone)]
-pub struct Group {
+pub struct RunGroup {
     /// e.g. "pixels / default" (with runs of several tasks, "cartpole_swingup: pixels / default").
     pub label: String,
     /// The runs' task.
@@ -21,14 +21,14 @@ pub struct Group {
     /// What was trained, without the task: "pixels / default", "state / default (...)".
     pub setting: String,
     /// (seed, run dir, eval rows, summary).
-    pub runs: Vec<(u64, PathBuf, Vec<EvalRow>, Option<Summary>)>,
+    pub runs: Vec<(u64, PathBuf, Vec<EvalRow>, Option<RunSummary>)>,
 }
 
 /// Runs grouped for a comparison.
 #[derive(Debug, Clone)]
 pub struct Comparison {
     /// The groups by label.
-    pub groups: BTreeMap<String, Group>,
+    pub groups: BTreeMap<String, RunGroup>,
     /// The tasks of the runs.
     pub tasks: BTreeSet<String>,
     /// How many of the runs are saved ones (`--include`), without a run directory.
@@ -63,7 +63,7 @@ impl Comparison {
                 setting.to_string()
             }
         };
-        let mut groups: BTreeMap<String, Group> = BTreeMap::new();
+        let mut groups: BTreeMap<String, RunGroup> = BTreeMap::new();
         for (run, cfg) in runs {
             let (rows, unread) = read_eval_rows_counted(&run).map_err(|e| {
                 CompareError::Input(format!(
@@ -78,7 +78,7 @@ impl Comparison {
                 );
             }
             // A run still training has no summary.json yet; one that does not read is said.
-            let summary: Option<Summary> = match std::fs::read(run.join("summary.json")) {
+            let summary: Option<RunSummary> = match std::fs::read(run.join("summary.json")) {
                 Ok(b) => match serde_json::from_slice(&b) {
                     Ok(v) => Some(v),
                     Err(e) => {
@@ -95,7 +95,7 @@ impl Comparison {
             let label = label_of(&cfg.env.task, &setting);
             groups
                 .entry(label.clone())
-                .or_insert_with(|| Group {
+                .or_insert_with(|| RunGroup {
                     label,
                     task: cfg.env.task.clone(),
                     setting,
@@ -144,7 +144,7 @@ impl Comparison {
             included.insert(key, r.from.clone());
             groups
                 .entry(label.clone())
-                .or_insert_with(|| Group {
+                .or_insert_with(|| RunGroup {
                     label,
                     task: r.task.clone(),
                     setting: r.setting.clone(),
@@ -237,7 +237,7 @@ pub(super) fn entries(
 /// bootstrap interval): each seed's last evaluation at or before `step` and at most `step / 20`
 /// before it (so a run stopped early does not count with an old score). Seeds without such an
 /// evaluation are left out; `None` when no seed has one.
-pub fn value_at(group: &Group, step: u64) -> Option<stats::Summary> {
+pub fn value_at(group: &RunGroup, step: u64) -> Option<stats::SeedScores> {
     let vals: Vec<f64> = group
         .runs
         .iter()
@@ -248,7 +248,7 @@ pub fn value_at(group: &Group, step: u64) -> Option<stats::Summary> {
                 .map(|r| r.mean)
         })
         .collect();
-    stats::Summary::of(vals)
+    stats::SeedScores::of(vals)
 }
 
 /// A comparison group's name: `obs / preset`, plus every agent or env setting that differs
@@ -286,8 +286,7 @@ pub fn group_label(cfg: &TrainConfig) -> String {
         for (k, v) in &got {
             // The GL back end changes how frames are made, not what is learned; a run records
             // the look the preset's `auto` picked on its machine.
-            if name == "env"
-                && (k == "gl" || (k == "quality" && want.get(k) == Some(&"auto".into())))
+            if name == "env" && (k == "gl" || (k == "look" && want.get(k) == Some(&"auto".into())))
             {
                 continue;
             }
@@ -309,7 +308,7 @@ pub fn group_label(cfg: &TrainConfig) -> String {
 
 /// The group's learning curve: mean and sample std over its seeds at each env step that every
 /// seed evaluated at.
-pub fn group_curve(g: &Group) -> Curve {
+pub fn group_curve(g: &RunGroup) -> Curve {
     let mut steps: Vec<u64> = g
         .runs
         .iter()

@@ -12,7 +12,7 @@ mod saved;
 mod tests;
 
 pub use anchors::{Anchor, AnchorSource, anchor_files, read_anchors};
-pub use group::{Comparison, Group, expand_run_dirs, group_curve, group_label, value_at};
+pub use group::{Comparison, RunGroup, expand_run_dirs, group_curve, group_label, value_at};
 pub use report::{Report, step_label, write_report};
 pub use saved::{SavedRun, read_saved_runs};
 

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use crate::report::plot::{Curve, learning_curves};
 use crate::report::stats;
-use crate::train::Summary;
+use crate::train::RunSummary;
 
 use super::csv::csv_field;
 use super::group::run_name;
@@ -35,13 +35,13 @@ impl Comparison {
             }
             for task in &self.tasks {
                 md.push_str(&format!("### {task}\n\n"));
-                let groups: Vec<&Group> =
+                let groups: Vec<&RunGroup> =
                     self.groups.values().filter(|g| &g.task == task).collect();
                 md.push_str(&self.table(&groups, task, at, anchors, &format!("{task}: ")));
                 md.push('\n');
             }
         } else {
-            let groups: Vec<&Group> = self.groups.values().collect();
+            let groups: Vec<&RunGroup> = self.groups.values().collect();
             let task = self.tasks.iter().next().map(String::as_str).unwrap_or("");
             md.push_str(&self.table(&groups, task, at, anchors, ""));
         }
@@ -172,7 +172,7 @@ impl Comparison {
     /// agents of `anchors` on `task`.
     fn table(
         &self,
-        groups: &[&Group],
+        groups: &[&RunGroup],
         task: &str,
         at: &[u64],
         anchors: &[Anchor],
@@ -194,7 +194,7 @@ impl Comparison {
         let mean = |xs: Vec<f64>| (!xs.is_empty()).then(|| stats::mean(&xs));
         let fmt =
             |v: Option<f64>, p: usize| v.map(|v| format!("{v:.p$}")).unwrap_or_else(|| "-".into());
-        let cells = |v: Option<stats::Summary>| match v {
+        let cells = |v: Option<stats::SeedScores>| match v {
             Some(v) => format!(
                 " {} ({}) | {:.0} {} |",
                 mean_std(v.mean, v.std, v.values.len()),
@@ -214,7 +214,7 @@ impl Comparison {
             for &s in at {
                 md.push_str(&cells(value_at(g, s)));
             }
-            let sums: Vec<&Summary> = g.runs.iter().filter_map(|r| r.3.as_ref()).collect();
+            let sums: Vec<&RunSummary> = g.runs.iter().filter_map(|r| r.3.as_ref()).collect();
             md.push_str(&format!(
                 " {} | {} | {} | {} |\n",
                 fmt(mean(sums.iter().map(|s| s.wall_seconds).collect()), 0),

@@ -7,9 +7,9 @@ use super::group::*;
 use super::report::*;
 use super::saved::*;
 use super::*;
+use crate::agent::Preset;
 use crate::env::ObsMode;
 use crate::render::GlChoice;
-use crate::train::config::Preset;
 use crate::train::config::TrainConfig;
 
 #[test]
@@ -23,10 +23,10 @@ fn group_labels_name_what_differs_from_the_preset() {
     c.env.gl = GlChoice::Osmesa;
     assert_eq!(group_label(&c), "pixels / default");
     // The look the preset's `auto` picked, as the run's config.toml records it.
-    c.env.quality = crate::render::RenderQuality::Cheap;
+    c.env.look = crate::render::RenderLook::Cheap;
     assert_eq!(group_label(&c), "pixels / default");
     let mut dmc = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::Pixels);
-    dmc.env.quality = crate::render::RenderQuality::Dmc;
+    dmc.env.look = crate::render::RenderLook::Dmc;
     assert_eq!(group_label(&dmc), "pixels / default");
     c.agent.precision = crate::agent::Precision::Fp32;
     c.agent.augment = false;
@@ -272,7 +272,7 @@ fn compare_reads_values_at_steps_and_curves_by_hand() {
         ),
         fake_run(&root, "s", ObsMode::State, 1, &[(10_000, 300.0)]),
     ];
-    let group = |names: &[usize]| Group {
+    let group = |names: &[usize]| RunGroup {
         label: "g".into(),
         task: "cartpole_swingup".into(),
         setting: "g".into(),

@@ -1,7 +1,7 @@
 //! Environments: a MuJoCo task with the wrappers pixel and state agents need (action repeat,
 //! state or pixel observation, frame stack), behind one [`Env`] type.
 //!
-//! `Env::step` runs `action_repeat` physics steps with the same control, sums their rewards,
+//! `Env::step` runs `action_repeat` env steps (control steps) with the same control, sums their rewards,
 //! and renders once (or once per repeat with `render_every_repeat`, the DDPG paper's input).
 
 pub mod ball_in_cup;
@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use mujoco_rs::prelude::*;
 
 pub use crate::obs::{Obs, ObsRef, ObsSpec};
-use crate::render::{GlBackend, GlChoice, Physics, RenderError, RenderQuality, Renderer};
+use crate::render::{GlBackend, GlChoice, Physics, RenderError, RenderLook, Renderer};
 pub use task::{ModelSource, TASKS, Task, make_task, suite_dir, task_names};
 
 /// Errors from environments.
@@ -112,8 +112,8 @@ pub struct EnvConfig {
     pub task: String,
     /// Pixels or state.
     pub obs: ObsMode,
-    /// Physics steps per agent step; rewards are summed. When it does not divide the episode
-    /// (e.g. 3 into 1000) the last agent step runs only the physics steps left.
+    /// Env steps per agent step; rewards are summed. When it does not divide the episode
+    /// (e.g. 3 into 1000) the last agent step runs only the env steps left.
     pub action_repeat: usize,
     /// Frames stacked along the channel axis (pixels).
     pub frame_stack: usize,
@@ -124,8 +124,10 @@ pub struct EnvConfig {
     pub render_every_repeat: bool,
     /// GL back end.
     pub gl: GlChoice,
-    /// Render look.
-    pub quality: RenderQuality,
+    /// Render look (`auto`, `cheap` or `dmc`). Config files written before the key was named
+    /// `look` call it `quality`, which still reads.
+    #[serde(alias = "quality")]
+    pub look: RenderLook,
 }
 
 impl EnvConfig {
@@ -167,7 +169,7 @@ impl Default for EnvConfig {
             image_size: 64,
             render_every_repeat: false,
             gl: GlChoice::Auto,
-            quality: RenderQuality::Auto,
+            look: RenderLook::Auto,
         }
     }
 }
@@ -188,7 +190,7 @@ pub struct ActionSpec {
 pub struct TimeStep {
     /// The observation after the step (or the first one after reset).
     pub observation: Obs,
-    /// Sum of the physics steps' rewards (0 at reset).
+    /// Sum of the env steps' rewards (0 at reset).
     pub reward: f64,
     /// 1 except at a true terminal state (cartpole has none; the time limit keeps 1).
     pub discount: f64,
@@ -205,7 +207,7 @@ pub struct Env {
     renderer: Option<Renderer>,
     cfg: EnvConfig,
     rng: StdRng,
-    physics_steps: usize,
+    env_steps: usize,
     needs_reset: bool,
     stack: Vec<u8>,
     state: Vec<f32>,
@@ -228,7 +230,7 @@ impl Env {
                 cfg.image_size,
                 cfg.image_size,
                 cfg.gl,
-                cfg.quality,
+                cfg.look,
             )?),
             ObsMode::State => None,
         };
@@ -244,7 +246,7 @@ impl Env {
             physics,
             renderer,
             rng: StdRng::seed_from_u64(0),
-            physics_steps: 0,
+            env_steps: 0,
             needs_reset: true,
             stack: Vec::new(),
             state: Vec::new(),
@@ -269,9 +271,9 @@ impl Env {
     }
 
     /// The look the observations are rendered in, `Cheap` or `Dmc` (None for state).
-    pub fn look(&self) -> Option<RenderQuality> {
+    pub fn look(&self) -> Option<RenderLook> {
         self.backend()
-            .map(|b| crate::render::resolve_quality(self.cfg.quality, b))
+            .map(|b| crate::render::resolve_look(self.cfg.look, b))
     }
 
     /// Observation shape.
@@ -293,18 +295,18 @@ impl Env {
         &self.action_spec
     }
 
-    /// Agent steps per episode: episode physics steps / action repeat, rounded up (when the
-    /// repeat does not divide the episode, the last agent step runs the physics steps left,
+    /// Agent steps per episode: episode env steps / action repeat, rounded up (when the
+    /// repeat does not divide the episode, the last agent step runs the env steps left,
     /// as dm_control's action-repeat wrappers do).
     pub fn episode_agent_steps(&self) -> usize {
         self.task
-            .episode_physics_steps()
+            .episode_env_steps()
             .div_ceil(self.cfg.action_repeat)
     }
 
-    /// Physics steps done in the current episode.
-    pub fn physics_steps(&self) -> usize {
-        self.physics_steps
+    /// Env steps done in the current episode.
+    pub fn env_steps(&self) -> usize {
+        self.env_steps
     }
 
     /// Start an episode. `Some(seed)` reseeds the environment's RNG (same seed, same episode);
@@ -317,7 +319,7 @@ impl Env {
         self.task
             .initialize_episode(&mut self.physics, &mut self.rng);
         self.physics.forward();
-        self.physics_steps = 0;
+        self.env_steps = 0;
         self.needs_reset = false;
         if self.renderer.is_some() {
             let frame = self.render_frame()?;
@@ -330,11 +332,11 @@ impl Env {
         Ok(self.time_step(0.0, true, false))
     }
 
-    /// Advance by one agent step (`action_repeat` physics steps). Actions outside the bounds
+    /// Advance by one agent step (`action_repeat` env steps). Actions outside the bounds
     /// are clipped; a wrong length or a non-finite value is an error and changes nothing.
     pub fn step(&mut self, action: &[f32]) -> Result<TimeStep, EnvError> {
         if self.needs_reset {
-            return Err(EnvError::NeedsReset(if self.physics_steps == 0 {
+            return Err(EnvError::NeedsReset(if self.env_steps == 0 {
                 "before the first reset"
             } else {
                 "after the episode's last step"
@@ -355,11 +357,11 @@ impl Env {
         }
         let mut reward = 0.0;
         let frame_len = 3 * self.cfg.image_size * self.cfg.image_size;
-        let left = self.task.episode_physics_steps() - self.physics_steps;
+        let left = self.task.episode_env_steps() - self.env_steps;
         let repeats = self.cfg.action_repeat.min(left);
         for k in 0..repeats {
             control_step(&mut self.physics, self.task.sub_steps());
-            self.physics_steps += 1;
+            self.env_steps += 1;
             if !self
                 .physics
                 .qpos()
@@ -368,7 +370,7 @@ impl Env {
                 .all(|v| v.is_finite())
             {
                 self.needs_reset = true;
-                return Err(EnvError::Diverged(self.physics_steps));
+                return Err(EnvError::Diverged(self.env_steps));
             }
             reward += self.task.reward(&self.physics);
             if self.cfg.render_every_repeat && self.renderer.is_some() {
@@ -393,7 +395,7 @@ impl Env {
             let end = self.stack.len();
             self.stack[end - n..].copy_from_slice(&frame);
         }
-        let last = self.physics_steps >= self.task.episode_physics_steps();
+        let last = self.env_steps >= self.task.episode_env_steps();
         if last {
             self.needs_reset = true;
         }
@@ -463,14 +465,7 @@ impl Env {
     /// the observation renderer.
     pub fn open_viewer(&mut self, size: usize, gl: GlChoice) -> Result<Renderer, RenderError> {
         let camera = self.task.camera();
-        Renderer::open(
-            &mut self.physics,
-            camera,
-            size,
-            size,
-            gl,
-            RenderQuality::Auto,
-        )
+        Renderer::open(&mut self.physics, camera, size, size, gl, RenderLook::Auto)
     }
 
     /// Joint positions.
@@ -512,7 +507,7 @@ impl Env {
             qvel: self.physics.qvel().to_vec(),
             ctrl: self.physics.ctrl().to_vec(),
             time: self.physics.ffi().time,
-            physics_steps: self.physics_steps,
+            env_steps: self.env_steps,
             needs_reset: self.needs_reset,
             stack: self.stack.clone(),
         }
@@ -534,7 +529,7 @@ impl Env {
         self.physics.ctrl_mut().copy_from_slice(&snap.ctrl);
         // SAFETY: time is a plain f64 field of mjData.
         unsafe { self.physics.ffi_mut().time = snap.time };
-        self.physics_steps = snap.physics_steps;
+        self.env_steps = snap.env_steps;
         self.needs_reset = snap.needs_reset;
         self.stack = snap.stack.clone();
         Ok(())
@@ -552,8 +547,10 @@ pub struct EnvSnapshot {
     pub ctrl: Vec<f64>,
     /// Simulation time.
     pub time: f64,
-    /// Physics steps done in the episode.
-    pub physics_steps: usize,
+    /// Env steps done in the episode (read from `physics_steps` in checkpoints saved before
+    /// the rename).
+    #[serde(alias = "physics_steps")]
+    pub env_steps: usize,
     /// Whether the episode had ended.
     pub needs_reset: bool,
     /// The frame stack (pixels), empty for state; hex text in JSON (compact enough for one

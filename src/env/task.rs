@@ -124,7 +124,7 @@ pub trait Task: Send {
     }
     /// Episode length in control steps, the env steps papers count (the time limit; not a
     /// terminal state). Each control step runs [`Task::sub_steps`] physics steps.
-    fn episode_physics_steps(&self) -> usize {
+    fn episode_env_steps(&self) -> usize {
         1000
     }
     /// The action repeat of the `default` preset: the one the pixel-RL literature uses on

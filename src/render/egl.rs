@@ -78,7 +78,7 @@ impl EglRenderer {
 }
 
 /// Whether an EGL device other than Mesa's software one is likely present (an NVIDIA or DRM
-/// render node), used by the `auto` render quality.
+/// render node), used by the `auto` render look.
 pub(super) fn hardware_egl_likely() -> bool {
     std::path::Path::new("/dev/nvidia0").exists()
 }

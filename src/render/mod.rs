@@ -120,7 +120,7 @@ impl FromStr for GlChoice {
 /// software renderers (no shadows, no multisampling).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum RenderQuality {
+pub enum RenderLook {
     /// Cheap on a software renderer (llvmpipe, OSMesa), DMC on a hardware one.
     #[default]
     Auto,
@@ -130,15 +130,15 @@ pub enum RenderQuality {
     Dmc,
 }
 
-impl FromStr for RenderQuality {
+impl FromStr for RenderLook {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s.trim().to_ascii_lowercase().as_str() {
-            "auto" => Ok(RenderQuality::Auto),
-            "cheap" => Ok(RenderQuality::Cheap),
-            "dmc" => Ok(RenderQuality::Dmc),
+            "auto" => Ok(RenderLook::Auto),
+            "cheap" => Ok(RenderLook::Cheap),
+            "dmc" => Ok(RenderLook::Dmc),
             other => Err(format!(
-                "unknown render quality '{other}' (expected auto, cheap or dmc)"
+                "unknown render look '{other}' (expected auto, cheap or dmc)"
             )),
         }
     }
@@ -216,25 +216,26 @@ pub fn error_chain(e: &dyn std::error::Error) -> String {
     s
 }
 
-/// The look a render quality gives on a back end: `Cheap` or `Dmc`, never `Auto`.
-pub fn resolve_quality(quality: RenderQuality, backend: GlBackend) -> RenderQuality {
-    match quality {
-        RenderQuality::Auto => {
+/// What `look` renders as on a back end: `Cheap` or `Dmc`, never `Auto` (which picks by the back
+/// end).
+pub fn resolve_look(look: RenderLook, backend: GlBackend) -> RenderLook {
+    match look {
+        RenderLook::Auto => {
             // Both back ends run on Mesa's software rasteriser on a CPU machine; on an NVIDIA
             // EGL device the DMC look is affordable, and auto keeps the cheap look for llvmpipe.
             if backend == GlBackend::Osmesa || !egl::hardware_egl_likely() {
-                RenderQuality::Cheap
+                RenderLook::Cheap
             } else {
-                RenderQuality::Dmc
+                RenderLook::Dmc
             }
         }
         q => q,
     }
 }
 
-/// Apply a render quality to the model's visual settings, before any context is made.
-pub fn apply_quality(physics: &mut Physics, quality: RenderQuality, backend: GlBackend) {
-    let cheap = resolve_quality(quality, backend) == RenderQuality::Cheap;
+/// Apply a render look to the model's visual settings, before any context is made.
+pub fn apply_look(physics: &mut Physics, look: RenderLook, backend: GlBackend) {
+    let cheap = resolve_look(look, backend) == RenderLook::Cheap;
     let q = &mut physics.model_vis_mut().quality;
     if cheap {
         q.shadowsize = 0;
@@ -255,14 +256,14 @@ pub enum Renderer {
 
 impl Renderer {
     /// Open a renderer on the first back end of `choice` that works. `physics`' model gets the
-    /// render quality applied first.
+    /// render look applied first.
     pub fn open(
         physics: &mut Physics,
         camera: &str,
         width: usize,
         height: usize,
         choice: GlChoice,
-        quality: RenderQuality,
+        look: RenderLook,
     ) -> Result<Renderer, RenderError> {
         let camera_id = physics
             .model()
@@ -286,7 +287,7 @@ impl Renderer {
         }
         let mut tried = Vec::new();
         for &backend in choice.candidates() {
-            apply_quality(physics, quality, backend);
+            apply_look(physics, look, backend);
             let made = match backend {
                 GlBackend::Egl => {
                     EglRenderer::new(physics.model(), camera_id, width, height).map(Renderer::Egl)
@@ -352,7 +353,7 @@ pub fn probe_backends() -> Vec<(GlBackend, Result<String, String>)> {
                     GlBackend::Egl => GlChoice::Egl,
                     GlBackend::Osmesa => GlChoice::Osmesa,
                 };
-                let mut r = Renderer::open(&mut physics, "c", 16, 16, choice, RenderQuality::Cheap)
+                let mut r = Renderer::open(&mut physics, "c", 16, 16, choice, RenderLook::Cheap)
                     .map_err(|e| match e {
                         RenderError::NoBackend { tried } => tried
                             .into_iter()

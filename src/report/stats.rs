@@ -102,7 +102,7 @@ pub fn percentile(v: &[f64], p: f64) -> f64 {
 
 /// One group's scores at one step, summarised.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Summary {
+pub struct SeedScores {
     /// The per-seed scores, in the order given.
     pub values: Vec<f64>,
     /// Their mean.
@@ -115,11 +115,11 @@ pub struct Summary {
     pub iqm_ci: (f64, f64),
 }
 
-impl Summary {
+impl SeedScores {
     /// Summarises one task's per-seed scores; `None` when there are none.
-    pub fn of(values: Vec<f64>) -> Option<Summary> {
+    pub fn of(values: Vec<f64>) -> Option<SeedScores> {
         let ci = iqm_ci95(std::slice::from_ref(&values))?;
-        Some(Summary {
+        Some(SeedScores {
             mean: mean(&values),
             std: sample_std(&values),
             iqm: iqm(&values),
@@ -196,7 +196,7 @@ mod tests {
             bootstrap_iqms(std::slice::from_ref(&s), 100, 9),
             bootstrap_iqms(std::slice::from_ref(&s), 100, 9)
         );
-        let sum = Summary::of(s).unwrap();
+        let sum = SeedScores::of(s).unwrap();
         // sorted 249, 431, 520, 632, 700: IQM = mean(431, 520, 632)
         assert!((sum.iqm - 527.666_666_666_666_7).abs() < 1e-9);
         assert!(sum.iqm_ci.0 < sum.iqm && sum.iqm < sum.iqm_ci.1);

@@ -4,8 +4,9 @@ use std::path::{Path, PathBuf};
 
 use toml::Value;
 
+use crate::agent::Preset;
 use crate::env::{ObsMode, task_names};
-use crate::train::config::{MAX_THREADS, Preset};
+use crate::train::config::MAX_THREADS;
 
 use super::*;
 

@@ -128,8 +128,8 @@ pub fn check_existing(spec: &SweepSpec, runs: &[RunSpec]) -> Result<(), SweepErr
         let theirs = read_config_file(&config).map_err(|e| input(e.to_string()))?;
         let mut ours = planned_config(run, spec).map_err(input)?;
         // A run records the look its machine picked for `auto`.
-        if ours.env.quality == crate::render::RenderQuality::Auto {
-            ours.env.quality = theirs.env.quality;
+        if ours.env.look == crate::render::RenderLook::Auto {
+            ours.env.look = theirs.env.look;
         }
         let norm = |mut c: TrainConfig| {
             c.threads = 0;

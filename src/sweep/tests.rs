@@ -4,9 +4,9 @@ use std::sync::atomic::AtomicUsize;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+use crate::agent::Preset;
 use crate::env::ObsMode;
 use crate::train::TrainConfig;
-use crate::train::config::Preset;
 
 use super::grid::*;
 use super::pool::*;
@@ -390,13 +390,13 @@ fn existing_runs_must_be_the_specs() {
     same.threads = 1;
     same.steps = 1000;
     // The look the spec's `auto` picked, as a run records it.
-    same.env.quality = crate::render::RenderQuality::Cheap;
+    same.env.look = crate::render::RenderLook::Cheap;
     write(&runs[0], &same);
     check_existing(&spec, &runs).unwrap();
     // A spec that names another look does not describe that run.
     let dmc = parse_spec(
         "tasks = [\"cartpole_swingup\"]\nseeds = [1, 2]\nobs = [\"state\"]\nsteps = 4000\n\
-         out = \"runs\"\n[set]\n\"agent.batch_size\" = 64\n\"env.quality\" = \"dmc\"\n",
+         out = \"runs\"\n[set]\n\"agent.batch_size\" = 64\n\"env.look\" = \"dmc\"\n",
         tmp.path(),
     )
     .unwrap();
@@ -404,7 +404,7 @@ fn existing_runs_must_be_the_specs() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("env.quality = \"cheap\" there, \"dmc\" in the spec"),
+        e.contains("env.look = \"cheap\" there, \"dmc\" in the spec"),
         "{e}"
     );
     let mut other = planned_config(&runs[1], &spec).unwrap();

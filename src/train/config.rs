@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::agent::AgentConfig;
-pub use crate::agent::Preset;
+use crate::agent::Preset;
 use crate::env::{EnvConfig, ObsMode};
 
 /// A training run's full configuration.
@@ -15,7 +15,8 @@ pub struct TrainConfig {
     pub preset: Preset,
     /// Seed of everything random: networks, exploration, replay sampling, episode starts.
     pub seed: u64,
-    /// Environment (physics) steps to train for, the unit papers report, whatever the action repeat.
+    /// Env steps (control steps, 1000 per episode) to train for, the unit papers report,
+    /// whatever the action repeat.
     pub steps: u64,
     /// Compute device: auto, cpu, cuda or cuda:N.
     pub device: String,
@@ -179,9 +180,7 @@ impl TrainConfig {
         // What the env and agent would refuse once built, checked from the config alone (a
         // sweep checks its every run this way before any starts).
         let task = crate::env::make_task(&self.env.task).map_err(|e| e.to_string())?;
-        let episode = task
-            .episode_physics_steps()
-            .div_ceil(self.env.action_repeat);
+        let episode = task.episode_env_steps().div_ceil(self.env.action_repeat);
         if self.agent.n_step > episode {
             return Err(format!(
                 "agent.n_step {} is longer than an episode ({episode} agent steps at action \

@@ -109,7 +109,7 @@ pub struct RunOptions {
 
 /// Summary written to summary.json at the end of a run.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-pub struct Summary {
+pub struct RunSummary {
     /// Env steps done.
     pub steps: u64,
     /// Updates done.
@@ -297,10 +297,10 @@ impl Trainer {
             self.learn(step)?;
             // step the env
             let t = Instant::now();
-            let before = self.env.physics_steps() as u64;
+            let before = self.env.env_steps() as u64;
             let ts = self.env.step(&action)?;
             self.st.timers.env += t.elapsed().as_secs_f64();
-            self.st.step += self.env.physics_steps() as u64 - before;
+            self.st.step += self.env.env_steps() as u64 - before;
             self.st.agent_steps += 1;
             self.st.episode_return += ts.reward;
             self.obs = ts.observation;

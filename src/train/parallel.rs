@@ -41,7 +41,7 @@ struct Step {
     reward: f64,
     discount: f64,
     last: bool,
-    /// Physics steps it took.
+    /// Env steps it took.
     physics: u64,
     /// The frame it produced (the newest frame of its observation, as the replay stores it).
     frame: Obs,
@@ -133,9 +133,9 @@ fn actor_loop(
         };
         let act_s = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let before = env.physics_steps() as u64;
+        let before = env.env_steps() as u64;
         let ts = env.step(&action)?;
-        let physics = env.physics_steps() as u64 - before;
+        let physics = env.env_steps() as u64 - before;
         obs = ts.observation;
         let frame = frame_of(&env, &obs).to_obs();
         let next_start = if ts.last {

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use crate::agent::policy_file::{self, EnvInfo};
 use crate::agent::{Agent, parse_device};
 use crate::env::{Env, EnvConfig, ObsMode};
-use crate::render::{GlChoice, RenderQuality};
+use crate::render::{GlChoice, RenderLook};
 use crate::report::EvalRow;
 use crate::report::video::Video;
 use crate::train::rundir::{Checkpoint, read_config_file};
@@ -97,16 +97,16 @@ pub fn saved_description(ck: &Path) -> Result<Option<serde_json::Value>, TrainEr
     }
 }
 
-/// Where a run's settings leave the look to the machine (`quality = "auto"`), the look its
+/// Where a run's settings leave the look to the machine (`look = "auto"`), the look its
 /// saved policy was trained in: a run or policy moved to a machine whose automatic choice
 /// differs still sees the frames it learned from.
 pub fn keep_trained_look(env: &mut EnvConfig, desc: Option<&serde_json::Value>) {
-    if env.obs != ObsMode::Pixels || env.quality != RenderQuality::Auto {
+    if env.obs != ObsMode::Pixels || env.look != RenderLook::Auto {
         return;
     }
     let saved = desc.and_then(|d| serde_json::from_value(d["env"]["look"].clone()).ok());
-    if let Some(look @ (RenderQuality::Cheap | RenderQuality::Dmc)) = saved {
-        env.quality = look;
+    if let Some(look @ (RenderLook::Cheap | RenderLook::Dmc)) = saved {
+        env.look = look;
     }
 }
 
@@ -206,7 +206,7 @@ pub fn checkpoint_step(ck: &Path) -> Option<u64> {
 /// at least what its configured steps allow.
 fn training_episodes(run: &Path, cfg: &TrainConfig) -> u64 {
     let per_episode = crate::env::make_task(&cfg.env.task)
-        .map(|t| t.episode_physics_steps() as u64)
+        .map(|t| t.episode_env_steps() as u64)
         .unwrap_or(1)
         .max(1);
     let saved = std::fs::read(run.join("checkpoints/latest/trainer.json"))

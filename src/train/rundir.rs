@@ -43,7 +43,7 @@ impl Meta {
 /// Everything of the train loop that a resume needs besides networks and replay.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct LoopState {
-    /// Env (physics) steps done.
+    /// Env steps done.
     pub step: u64,
     /// Agent steps done.
     pub agent_steps: u64,

@@ -77,7 +77,7 @@ impl Trainer {
 
     pub(super) fn write_summary(&self) -> Result<(), TrainError> {
         let wall = self.wall();
-        let s = Summary {
+        let s = RunSummary {
             steps: self.st.step,
             updates: self.st.updates,
             wall_seconds: wall,

@@ -130,7 +130,7 @@ impl Trainer {
             // an eval or a record elsewhere renders the frames the policy learned from.
             let mut cfg = cfg;
             if let Some(look) = parts.env.look() {
-                cfg.env.quality = look;
+                cfg.env.look = look;
             }
             dir.clear()?;
             dir.write_config(&cfg, &Meta::now(&opts.command))?;
