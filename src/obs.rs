@@ -40,6 +40,19 @@ impl ObsSpec {
         }
     }
 
+    /// [`ObsSpec::numel`], or `None` where the product of the dimensions overflows (a
+    /// corrupt file's sizes).
+    pub fn checked_numel(&self) -> Option<usize> {
+        match *self {
+            ObsSpec::Pixels {
+                channels,
+                height,
+                width,
+            } => channels.checked_mul(height)?.checked_mul(width),
+            ObsSpec::State { dim } => Some(dim),
+        }
+    }
+
     /// True for pixels.
     pub fn is_pixels(&self) -> bool {
         matches!(self, ObsSpec::Pixels { .. })

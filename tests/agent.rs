@@ -43,11 +43,14 @@ fn random_batch(rng: &mut AgentRng, obs: ObsSpec, a: usize, n: usize) -> Batch {
     }
 }
 
+/// A small pixel agent in fp32 on every CPU (`auto` would be bf16 where the CPU has bf16
+/// units); the bf16 tests ask for bf16 themselves.
 fn small_pixel_cfg() -> AgentConfig {
     let mut c = AgentConfig::preset(Preset::Default, true);
     c.hidden = vec![32, 32];
     c.trunk_dim = 16;
     c.conv_filters = 8;
+    c.precision = Precision::Fp32;
     c
 }
 
@@ -999,6 +1002,11 @@ fn checkpoint_roundtrip_is_bit_identical() {
     let mut ln = small_pixel_cfg();
     ln.critic_layer_norm = true;
     roundtrip(&ln, px(9, 20, 20));
+    // bf16 asked for, not left to `auto`: the round trip runs on every CPU (emulated where
+    // there are no bf16 units).
+    let mut bf16 = small_pixel_cfg();
+    bf16.precision = Precision::Bf16;
+    roundtrip(&bf16, px(9, 20, 20));
     let mut paper = AgentConfig::preset(Preset::Paper, true);
     paper.hidden = vec![16, 16];
     roundtrip(&paper, px(9, 16, 16));

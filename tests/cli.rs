@@ -19,6 +19,20 @@ fn assert_exit(o: &Output, code: i32, needle: &[&str]) {
     assert!(!t.contains("panicked"), "panic in:\n{t}");
 }
 
+/// A tiny pixel agent and image for the tests of pixel plumbing (run directory, resume, old
+/// configs, the actor thread, precision): 32x32 frames, 8 conv filters, 32-32 heads, batches of
+/// 16. The full-size pixel smoke run is `smoke_pixels_egl_then_resume`.
+const TINY_PIXELS: [&str; 8] = [
+    "--set",
+    "env.image_size=32",
+    "--set",
+    "agent.conv_filters=8",
+    "--set",
+    "agent.hidden=[32, 32]",
+    "--set",
+    "agent.batch_size=16",
+];
+
 /// A finished 1000-env-step smoke run from state in `dir` (one evaluation, at 1000), with
 /// `extra` flags.
 fn state_run_1000(dir: &Path, extra: &[&str]) {
@@ -312,6 +326,59 @@ fn eval_repeats_training_and_runs_held_out_seeds() {
 /// MuJoCo's warnings (cheetah's model warns that `settotalmass` is deprecated when `tasks`
 /// compiles it) reach neither the terminal nor a MUJOCO_LOG.TXT in the working directory;
 /// `DDPG_PIXELS_MUJOCO_LOG=1` prints them, which shows the warning is really raised.
+/// From pixels too, `eval` of the latest checkpoint on the training-time evaluation seeds gives
+/// that evaluation's row exactly (mean and std), and `record` of one seed gives the same
+/// frames, byte for byte, each time.
+#[test]
+fn pixel_eval_repeats_training_and_record_repeats_its_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("run");
+    let d = dir.to_str().unwrap();
+    let mut args = vec!["--set", "eval_episodes=2", "--set", "threads=1"];
+    args.extend(TINY_PIXELS);
+    smoke(&dir, &args);
+    let jsonl = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    let row: serde_json::Value = jsonl
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|v| v["kind"] == "eval" && v["step"] == 2000)
+        .expect("an eval row at 2000");
+    let v = eval_json(&[d, "--checkpoint", "latest", "--episodes", "2"]);
+    assert_eq!(v["checkpoint_step"], 2000);
+    for k in ["mean", "std"] {
+        let (got, want) = (v[k].as_f64().unwrap(), row[k].as_f64().unwrap());
+        assert!(
+            (got - want).abs() < 1e-9,
+            "{k}: eval {got} vs training {want}"
+        );
+    }
+    let frames = |name: &str| {
+        let out = tmp.path().join(name);
+        let o = run(&[
+            "record",
+            "cartpole_swingup",
+            "--policy",
+            d,
+            "--size",
+            "48",
+            "--seed",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_exit(&o, 0, &[]);
+        let gifs: Vec<std::path::PathBuf> = std::fs::read_dir(&out)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "gif"))
+            .collect();
+        assert_eq!(gifs.len(), 1, "{gifs:?}");
+        std::fs::read(&gifs[0]).unwrap()
+    };
+    let (a, b) = (frames("a"), frames("b"));
+    assert!(a.len() > 1000 && a == b, "two recordings of seed 3 differ");
+}
+
 #[test]
 fn mujoco_warnings_stay_off_the_terminal_and_out_of_the_working_directory() {
     let tmp = tempfile::tempdir().unwrap();
@@ -420,7 +487,9 @@ fn a_pixel_run_without_critic_layer_norm_in_its_config_resumes_as_it_ran() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    smoke(&dir, &["--set", "agent.critic_layer_norm=false"]);
+    let mut args = vec!["--set", "agent.critic_layer_norm=false"];
+    args.extend(TINY_PIXELS);
+    smoke(&dir, &args);
     let p = dir.join("config.toml");
     let cfg = std::fs::read_to_string(&p).unwrap();
     assert!(cfg.contains("critic_layer_norm = false"), "{cfg}");
@@ -438,7 +507,9 @@ fn a_pixel_run_without_critic_layer_norm_in_its_config_resumes_as_it_ran() {
 fn smoke_pixels_osmesa() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
-    let (_, summary) = smoke(&dir, &["--gl", "osmesa", "--precision", "fp32"]);
+    let mut args = vec!["--gl", "osmesa", "--precision", "fp32"];
+    args.extend(TINY_PIXELS);
+    let (_, summary) = smoke(&dir, &args);
     assert_eq!(summary["gl"], "osmesa");
     assert_eq!(summary["precision"], "fp32");
     let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
@@ -518,7 +589,9 @@ fn sigint_saves_and_resume_continues_with_the_actor_thread() {
 fn actor_thread_smoke_pixels() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
-    let (_, summary) = smoke(&dir, &["--set", "actor_thread=true"]);
+    let mut args = vec!["--set", "actor_thread=true"];
+    args.extend(TINY_PIXELS);
+    let (_, summary) = smoke(&dir, &args);
     // The same counts as the sequential loop: 250 agent steps (action repeat 8),
     // updates_per_step updates for each after the 400-step (50 agent steps) warm-up,
     // 2 episodes, 2 training rows.
@@ -1497,6 +1570,94 @@ fn resume_continues_bit_for_bit() {
     assert_eq!(ma.len(), mb.len());
     let ck = |d: &Path| std::fs::read(d.join("checkpoints/latest/agent.ckpt")).unwrap();
     assert!(ck(&a) == ck(&b), "the final agent checkpoints differ");
+}
+
+/// A tiny pixel run stopped by SIGINT inside an episode and resumed is the same run as one
+/// that went straight through: the same metrics (wall-clock aside), the same final agent
+/// checkpoint and replay, byte for byte, wherever the signal landed.
+#[test]
+fn a_pixel_run_stopped_by_sigint_resumes_bit_for_bit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("once"), tmp.path().join("twice"));
+    let mut common = vec![
+        "train",
+        "cartpole_swingup",
+        "--steps",
+        "4000",
+        "--seed",
+        "5",
+        "--quiet",
+        "--set",
+        "eval_every=2000",
+        "--set",
+        "eval_episodes=1",
+        "--set",
+        "video_every=0",
+        "--set",
+        "threads=1",
+        "--set",
+        "agent.warmup_steps=800",
+        "--precision",
+        "fp32",
+    ];
+    common.extend(TINY_PIXELS);
+    let args = |dir: &Path| {
+        let mut v: Vec<String> = common.iter().map(|s| s.to_string()).collect();
+        v.extend(["--out".to_string(), dir.to_str().unwrap().to_string()]);
+        v
+    };
+    let o = bin().args(args(&a)).output().unwrap();
+    assert_exit(&o, 0, &["done: 4000 env steps"]);
+    let child = bin()
+        .args(args(&b))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Once the first episode is logged (env step 1000), stop it: the run is then inside its
+    // second episode, whose agent steps are 8 env steps each.
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(b.join("metrics.csv")).is_ok_and(|c| c.lines().count() >= 2) {
+        assert!(t0.elapsed() < Duration::from_secs(600), "no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // SAFETY: sending a signal to our own child.
+    unsafe { libc_kill(child.id() as i32, 2) };
+    let out = child.wait_with_output().unwrap();
+    assert_exit(&out, 0, &["interrupted at env step"]);
+    let st: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(b.join("checkpoints/latest/trainer.json")).unwrap())
+            .unwrap();
+    let at = st["step"].as_u64().unwrap();
+    assert!(
+        (1000..4000).contains(&at) && at % 1000 != 0,
+        "stopped at {at}"
+    );
+    let o = run(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
+    assert_exit(
+        &o,
+        0,
+        &[
+            &format!("from env step {at} of 4000"),
+            "done: 4000 env steps",
+        ],
+    );
+    let (ma, mb) = (
+        metrics_without_wall_clock(&a),
+        metrics_without_wall_clock(&b),
+    );
+    assert!(ma.len() > 4, "{ma:?}");
+    for (i, (x, y)) in ma.iter().zip(&mb).enumerate() {
+        assert_eq!(x, y, "metrics.csv line {i} differs (stopped at {at})");
+    }
+    assert_eq!(ma.len(), mb.len());
+    for f in ["agent.ckpt", "replay.bin"] {
+        let read = |d: &Path| std::fs::read(d.join("checkpoints/latest").join(f)).unwrap();
+        assert!(
+            read(&a) == read(&b),
+            "the final {f} differs (stopped at {at})"
+        );
+    }
 }
 
 #[test]

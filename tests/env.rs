@@ -473,8 +473,10 @@ fn gl_libraries_of_a_training_run(obs: &str) -> Vec<String> {
         .args([
             "--set",
             "threads=1",
+            // No update before the first episode ends: the libraries are mapped by then, and
+            // a full-size pixel update would only cost time.
             "--set",
-            "agent.warmup_steps=200",
+            "agent.warmup_steps=2000",
             "--out",
         ])
         .arg(&dir)

@@ -704,6 +704,71 @@ fn save_load_resumes_identically() {
     }
 }
 
+/// Each size field of the header (after the magic and the version: capacity at byte 12, the
+/// kind at 20, then channels, height, width, frame_stack, action_dim and n_step as u64s from
+/// byte 21) set to huge values is a corrupt file, named as such, not an overflow or an
+/// allocation of what it claims.
+#[test]
+fn huge_header_sizes_are_corrupt_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = ReplayConfig::pixels(30, 4, 4, 1);
+    let path = dir.path().join("r.bin");
+    filled_buffer(&cfg).save(&path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    assert!(ReplayBuffer::load(&path).is_ok());
+    let bad = dir.path().join("bad.bin");
+    let fields = [
+        ("capacity", 12),
+        ("channels", 21),
+        ("height", 29),
+        ("width", 37),
+        ("frame_stack", 45),
+        ("action_dim", 53),
+        ("n_step", 61),
+    ];
+    for (name, at) in fields {
+        // Past the 2^40 any field may hold, at it, and the largest values whose products with
+        // the other sizes overflow.
+        for v in [
+            u64::MAX,
+            1u64 << 40,
+            (1u64 << 40) - 1,
+            1u64 << 33,
+            1u64 << 21,
+        ] {
+            let mut b = bytes.clone();
+            b[at..at + 8].copy_from_slice(&v.to_le_bytes());
+            std::fs::write(&bad, &b).unwrap();
+            match ReplayBuffer::load(&bad) {
+                Err(ReplayError::Corrupt { reason, .. }) => {
+                    assert!(!reason.is_empty(), "{name} = {v}")
+                }
+                Err(ReplayError::Truncated { .. }) => {}
+                other => panic!("{name} = {v}: {:?}", other.map(|b| b.len())),
+            }
+        }
+    }
+    // Several fields large at once: channels x height x width overflows 64 bits (2^80, or
+    // 2^120), or fits in 64 bits but not in any address space (2^63).
+    for (fields, v) in [
+        (&[21, 29][..], 1u64 << 40),
+        (&[21, 29, 37], 1 << 40),
+        (&[21, 29, 37], 1 << 21),
+    ] {
+        let mut b = bytes.clone();
+        for &at in fields {
+            b[at..at + 8].copy_from_slice(&v.to_le_bytes());
+        }
+        std::fs::write(&bad, &b).unwrap();
+        let err = ReplayBuffer::load(&bad).unwrap_err();
+        assert!(
+            matches!(err, ReplayError::Corrupt { .. }),
+            "{fields:?} = {v}: {err}"
+        );
+        assert!(err.to_string().contains("too large"), "{err}");
+    }
+}
+
 #[test]
 fn truncated_foreign_and_corrupt_files_are_errors() {
     let dir = tempfile::tempdir().unwrap();

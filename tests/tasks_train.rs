@@ -44,7 +44,20 @@ fn smoke(task: &str, obs: &str, repeat: u64) {
         "threads=1",
     ];
     if obs == "pixels" {
-        args.extend(["--gl", "egl"]);
+        // The task's env, render and loop at a tiny network and image: the plumbing is what
+        // this checks, and `cli`'s full-size pixel smoke run covers the default network.
+        args.extend([
+            "--gl",
+            "egl",
+            "--set",
+            "env.image_size=32",
+            "--set",
+            "agent.conv_filters=8",
+            "--set",
+            "agent.hidden=[32, 32]",
+            "--set",
+            "agent.batch_size=16",
+        ]);
     }
     let o = run(&args);
     let t = text(&o);
@@ -116,14 +129,14 @@ fn smoke(task: &str, obs: &str, repeat: u64) {
 }
 
 #[test]
-fn every_task_trains_from_state() {
+fn every_task_runs_the_training_loop_from_state() {
     for (task, _) in TASKS {
         smoke(task, "state", 2);
     }
 }
 
 #[test]
-fn every_task_trains_from_pixels_on_egl() {
+fn every_task_runs_the_training_loop_from_pixels_on_egl() {
     for (task, repeat) in TASKS {
         smoke(task, "pixels", repeat);
     }

@@ -117,22 +117,29 @@ impl ReplayConfig {
         if self.capacity == 0 {
             return bad("capacity must be at least 1".into());
         }
-        if self.obs.numel() == 0 {
+        let Some(frame) = self.obs.checked_numel() else {
+            return bad(format!("{:?} is too large to address", self.obs));
+        };
+        if frame == 0 {
             return bad(format!("{:?} has an empty frame", self.obs));
         }
-        if self.frame_stack == 0 {
-            return bad("frame_stack must be at least 1".into());
+        if self.frame_stack == 0 || self.frame_stack > MAX_STACK {
+            return bad(format!("frame_stack must be in 1..={MAX_STACK}"));
         }
-        if self.n_step == 0 {
-            return bad("n_step must be at least 1".into());
+        if frame.checked_mul(self.frame_stack).is_none() {
+            return bad(format!(
+                "a stack of {} frames of {:?} is too large to address",
+                self.frame_stack, self.obs
+            ));
+        }
+        if self.n_step == 0 || self.n_step > MAX_STACK {
+            return bad(format!("n_step must be in 1..={MAX_STACK}"));
         }
         if !(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma)) {
             return bad(format!("gamma must be in [0, 1], got {}", self.gamma));
         }
-        let slot = per_slot_bytes(self);
-        if (self.capacity as u64)
-            .checked_add(1)
-            .and_then(|s| s.checked_mul(slot))
+        if checked_slot_bytes(self)
+            .and_then(|slot| (self.capacity as u64).checked_add(1)?.checked_mul(slot))
             .is_none_or(|b| b > isize::MAX as u64)
         {
             return bad(format!(
@@ -143,6 +150,10 @@ impl ReplayConfig {
         Ok(())
     }
 }
+
+/// The most frames one stack, or rewards one n-step return, spans: far past any episode (1000
+/// env steps), and low enough that a stack's or a batch's size cannot overflow.
+pub const MAX_STACK: usize = 1 << 16;
 
 /// A sampled batch in contiguous, row-major buffers, ready for `tch::Tensor::from_slice`.
 ///
@@ -202,7 +213,14 @@ impl Batch {
 
 /// Bytes per ring slot: one frame, one action, reward, discount and the flags byte.
 fn per_slot_bytes(cfg: &ReplayConfig) -> u64 {
-    (cfg.obs.numel() * cfg.obs.elem_bytes() + cfg.action_dim * 4 + 4 + 4 + 1) as u64
+    checked_slot_bytes(cfg).unwrap_or(u64::MAX)
+}
+
+/// [`per_slot_bytes`], or `None` where it overflows.
+fn checked_slot_bytes(cfg: &ReplayConfig) -> Option<u64> {
+    let frame = cfg.obs.checked_numel()?.checked_mul(cfg.obs.elem_bytes())?;
+    let action = cfg.action_dim.checked_mul(4)?;
+    u64::try_from(frame.checked_add(action)?.checked_add(4 + 4 + 1)?).ok()
 }
 
 /// The frame-deduplicated replay ring; see the [module docs](self) for the model.

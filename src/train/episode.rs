@@ -152,3 +152,26 @@ fn record(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// metrics.csv's eval_std is the population standard deviation over the evaluation's
+    /// episodes (numpy's default, ddof 0), not the sample one.
+    #[test]
+    fn eval_rows_spread_is_the_population_std() {
+        let r = stats_row(10_000, &[1.0, 2.0, 3.0, 4.0], 12.5);
+        assert_eq!((r.step, r.episodes, r.wall), (10_000, 4, 12.5));
+        assert_eq!((r.mean, r.min, r.max), (2.5, 1.0, 4.0));
+        assert!((r.std - 1.25f64.sqrt()).abs() < 1e-12, "{}", r.std);
+        assert!(
+            (r.std - (5.0f64 / 3.0).sqrt()).abs() > 0.1,
+            "the sample std"
+        );
+        // One episode has no spread; none gives zeros.
+        assert_eq!(stats_row(1, &[7.0], 0.0).std, 0.0);
+        let none = stats_row(1, &[], 0.0);
+        assert_eq!((none.mean, none.std, none.episodes), (0.0, 0.0, 0));
+    }
+}
