@@ -1630,7 +1630,7 @@ fn a_pixel_run_stopped_by_sigint_resumes_bit_for_bit() {
             .unwrap();
     let at = st["step"].as_u64().unwrap();
     assert!(
-        (1000..4000).contains(&at) && at % 1000 != 0,
+        (1000..4000).contains(&at) && !at.is_multiple_of(1000),
         "stopped at {at}"
     );
     let o = run(&["train", "--resume", b.to_str().unwrap(), "--quiet"]);
