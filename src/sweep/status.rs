@@ -116,8 +116,9 @@ pub(super) fn differing_keys(
 /// Refuses a sweep whose existing run directories it would misreport or lose: a run made
 /// with other settings than the spec gives it now (it would be skipped or resumed as if it
 /// were the spec's), and a run with training progress but no checkpoint to resume from (it
-/// would be started again, its files replaced). Threads and steps may differ: the sweep sets
-/// its own threads, and extends runs to its steps.
+/// would be started again, its files replaced), unless a process is training it now (its run
+/// directory is locked: a Slurm array task, say, before its first checkpoint). Threads and
+/// steps may differ: the sweep sets its own threads, and extends runs to its steps.
 pub fn check_existing(spec: &SweepSpec, runs: &[RunSpec]) -> Result<(), SweepError> {
     let mut problems = Vec::new();
     for run in runs {
@@ -148,6 +149,7 @@ pub fn check_existing(spec: &SweepSpec, runs: &[RunSpec]) -> Result<(), SweepErr
         } else if status(run, spec.steps) == RunStatus::New
             && (run.dir.join("metrics.jsonl").is_file()
                 || run.dir.join("checkpoints/best").is_dir())
+            && !crate::train::rundir::in_use(&run.dir)
         {
             problems.push(format!(
                 "{} has trained but has no checkpoint to resume from (it stopped before its \

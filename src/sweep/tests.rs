@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use crate::agent::Preset;
 use crate::env::ObsMode;
-use crate::train::TrainConfig;
+use crate::train::{RunDir, TrainConfig};
 
 use super::grid::*;
 use super::pool::*;
@@ -420,6 +420,12 @@ fn existing_runs_must_be_the_specs() {
     let e = check_existing(&spec, &runs).unwrap_err().to_string();
     assert!(e.contains("has trained but has no checkpoint"), "{e}");
     assert!(!e.contains(&runs[0].name), "{e}");
+    // The same run while a process trains in it (its lock held, a Slurm array task before its
+    // first checkpoint): not a run to refuse, since it is in progress.
+    let held = RunDir::claim(&runs[1].dir, true).unwrap();
+    check_existing(&spec, &runs).unwrap();
+    drop(held);
+    assert!(check_existing(&spec, &runs).is_err());
 }
 
 #[test]

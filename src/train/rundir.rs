@@ -175,6 +175,19 @@ fn lock(path: &Path) -> Result<std::fs::File, TrainError> {
     Ok(f)
 }
 
+/// Whether a process holds the lock of the run directory `path` now (it is training there).
+/// A directory without a lock file, or one that cannot be opened, is not in use.
+pub fn in_use(path: &Path) -> bool {
+    use std::os::fd::AsRawFd;
+    let Ok(f) = std::fs::File::open(path.join(LOCK_FILE)) else {
+        return false;
+    };
+    // SAFETY: flock on a file descriptor this function owns; the shared lock it may take is
+    // released when `f` closes.
+    let rc = unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) };
+    rc != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::EWOULDBLOCK)
+}
+
 impl RunDir {
     /// A handle on the run directory `path` for reading (its checkpoints, say), without its
     /// lock.
@@ -444,7 +457,10 @@ mod tests {
             );
         }
         assert!(path.join("config.toml").is_file(), "a held run lost a file");
+        assert!(in_use(&path));
         drop(held);
+        assert!(!in_use(&path), "the lock is released with its holder");
+        assert!(!in_use(&tmp.path().join("missing")));
         RunDir::open(&path).unwrap();
 
         let only_lock = tmp.path().join("fresh");
