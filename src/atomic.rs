@@ -52,7 +52,7 @@ mod tests {
     #[test]
     fn a_write_replaces_the_file_and_leaves_no_temporary() {
         let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("summary.json");
+        let p = dir.path().join("a.json");
         write(&p, b"old").unwrap();
         write(&p, b"new").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"new");
@@ -60,13 +60,13 @@ mod tests {
             .unwrap()
             .map(|e| e.unwrap().file_name())
             .collect();
-        assert_eq!(names, vec![std::ffi::OsString::from("summary.json")]);
+        assert_eq!(names, vec![std::ffi::OsString::from("a.json")]);
     }
 
     #[test]
     fn a_failed_write_keeps_the_old_file_and_removes_the_temporary() {
         let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("metrics.csv");
+        let p = dir.path().join("a.csv");
         write(&p, b"kept").unwrap();
         let r: io::Result<()> = write_with(&p, |tmp| {
             std::fs::write(tmp, b"half")?;

@@ -8,7 +8,7 @@ use crate::agent::{AgentError, Precision, Preset};
 use crate::compare::{self, CompareError, Comparison};
 use crate::env::{EnvError, ObsMode};
 use crate::render::{GlChoice, RenderError};
-use crate::train::rundir::{Checkpoint, read_config_file};
+use crate::train::rundir::{Checkpoint, RunDir};
 use crate::train::{Outcome, RunOptions, TrainConfig, TrainError, Trainer, playback};
 
 /// A command's failure: bad input (exit code 2) or a runtime failure (exit code 1).
@@ -485,7 +485,7 @@ pub fn compare(a: &CompareArgs) -> Result<(), CliError> {
     let runs = compare::expand_run_dirs(&a.runs)?;
     let mut loaded = Vec::with_capacity(runs.len());
     for run in runs {
-        let cfg = read_config_file(&run.join("config.toml"))?;
+        let cfg = RunDir::unlocked(&run).read_config()?;
         loaded.push((run, cfg));
     }
     // The included files by their real paths: one given twice would count its runs twice.

@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 
 use crate::report::plot::Curve;
 use crate::report::{EvalRow, read_eval_rows_counted, stats};
-use crate::train::RunSummary;
 use crate::train::config::TrainConfig;
+use crate::train::{RunDir, RunSummary};
 
 use super::*;
 
@@ -65,31 +65,28 @@ impl Comparison {
         };
         let mut groups: BTreeMap<String, RunGroup> = BTreeMap::new();
         for (run, cfg) in runs {
-            let (rows, unread) = read_eval_rows_counted(&run).map_err(|e| {
-                CompareError::Input(format!(
-                    "{}: no metrics ({e})",
-                    run.join("metrics.jsonl").display()
-                ))
+            let dir = RunDir::unlocked(&run);
+            let jsonl = dir.metrics().jsonl;
+            let (rows, unread) = read_eval_rows_counted(&jsonl).map_err(|e| {
+                CompareError::Input(format!("{}: no metrics ({e})", jsonl.display()))
             })?;
             if unread > 0 {
                 eprintln!(
                     "warning: {}: {unread} line(s) do not read as metrics rows and are left out",
-                    run.join("metrics.jsonl").display()
+                    jsonl.display()
                 );
             }
             // A run still training has no summary.json yet; one that does not read is said.
-            let summary: Option<RunSummary> = match std::fs::read(run.join("summary.json")) {
-                Ok(b) => match serde_json::from_slice(&b) {
-                    Ok(v) => Some(v),
-                    Err(e) => {
-                        eprintln!(
-                            "warning: {}: does not read ({e}); its wall-clock and rates are left out",
-                            run.join("summary.json").display()
-                        );
-                        None
-                    }
-                },
-                Err(_) => None,
+            let summary: Option<RunSummary> = match dir.read_summary() {
+                Some(Ok(v)) => Some(v),
+                Some(Err(e)) => {
+                    eprintln!(
+                        "warning: {}: does not read ({e}); its wall-clock and rates are left out",
+                        dir.summary_file().display()
+                    );
+                    None
+                }
+                None => None,
             };
             let setting = group_label(&cfg);
             let label = label_of(&cfg.env.task, &setting);
@@ -189,11 +186,11 @@ pub fn expand_run_dirs(args: &[PathBuf]) -> Result<Vec<PathBuf>, CompareError> {
                 a.display()
             )));
         }
-        if a.join("config.toml").is_file() || !a.is_dir() {
+        if RunDir::is_run(a) || !a.is_dir() {
             out.push(a.clone());
             continue;
         }
-        let mut found = entries(a, "", |p| p.join("config.toml").is_file())?;
+        let mut found = entries(a, "", RunDir::is_run)?;
         if found.is_empty() {
             return Err(CompareError::Input(format!(
                 "{} is neither a run directory nor a folder of run directories",

@@ -10,6 +10,7 @@ use super::*;
 use crate::agent::Preset;
 use crate::env::ObsMode;
 use crate::render::GlChoice;
+use crate::train::RunDir;
 use crate::train::config::TrainConfig;
 
 #[test]
@@ -62,11 +63,8 @@ fn fake_task_run(
     std::fs::create_dir_all(&d).unwrap();
     let mut c = TrainConfig::preset(Preset::Default, task, obs);
     c.seed = seed;
-    std::fs::write(
-        d.join("config.toml"),
-        toml::to_string(&c.to_toml()).unwrap(),
-    )
-    .unwrap();
+    let run = RunDir::unlocked(&d);
+    std::fs::write(run.config_file(), toml::to_string(&c.to_toml()).unwrap()).unwrap();
     let lines: Vec<String> = evals
         .iter()
         .map(|(s, m)| {
@@ -75,7 +73,7 @@ fn fake_task_run(
             .to_string()
         })
         .collect();
-    std::fs::write(d.join("metrics.jsonl"), lines.join("\n") + "\n").unwrap();
+    std::fs::write(run.metrics().jsonl, lines.join("\n") + "\n").unwrap();
     d
 }
 
@@ -166,14 +164,11 @@ fn labels_with_commas_read_back_from_curves_csv() {
         3,
         &[(1000, 5.0), (2000, 9.5)],
     );
-    let mut c = crate::train::rundir::read_config_file(&d.join("config.toml")).unwrap();
+    let run = RunDir::unlocked(&d);
+    let mut c = run.read_config().unwrap();
     c.agent.augment = false;
     c.agent.precision = crate::agent::Precision::Fp32;
-    std::fs::write(
-        d.join("config.toml"),
-        toml::to_string(&c.to_toml()).unwrap(),
-    )
-    .unwrap();
+    std::fs::write(run.config_file(), toml::to_string(&c.to_toml()).unwrap()).unwrap();
     let label = "pixels / default (agent.augment=false, agent.precision=fp32)";
     let cmp = Comparison::of_runs(vec![(d, c)]).unwrap();
     let csv = tmp.path().join("curves.csv");
@@ -199,7 +194,7 @@ fn runs_of_several_tasks_get_one_table_per_task() {
     .enumerate()
     {
         let d = fake_task_run(root, &format!("r{i}"), task, obs, 1, &[(100_000, score)]);
-        let cfg = crate::train::rundir::read_config_file(&d.join("config.toml")).unwrap();
+        let cfg = RunDir::unlocked(&d).read_config().unwrap();
         runs.push((d, cfg));
     }
     let cmp = Comparison::of_runs(runs).unwrap();
@@ -279,7 +274,8 @@ fn compare_reads_values_at_steps_and_curves_by_hand() {
         runs: names
             .iter()
             .map(|&i| {
-                let rows = crate::report::read_eval_rows(&runs[i]).unwrap();
+                let jsonl = RunDir::unlocked(&runs[i]).metrics().jsonl;
+                let rows = crate::report::read_eval_rows(&jsonl).unwrap();
                 (i as u64, runs[i].clone(), rows, None)
             })
             .collect(),
@@ -560,7 +556,7 @@ fn included_runs_join_their_groups() {
         out: out.to_path_buf(),
     };
     std::fs::write(
-        c2.join("summary.json"),
+        RunDir::unlocked(&c2).summary_file(),
         serde_json::json!({"steps": 100_000, "updates": 1000, "wall_seconds": 1234.0,
             "env_steps_per_second": 50.0, "updates_per_second": 2.0,
             "peak_rss_bytes": 2_000_000_000u64, "final_eval": 800.0, "best_eval": 800.0,

@@ -3,7 +3,7 @@
 
 use std::fs::{File, OpenOptions};
 use std::io::{self, BufRead, BufReader, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -51,6 +51,18 @@ pub struct EvalRow {
 
 const CSV_HEADER: &str = "kind,step,episode,return,critic_loss,actor_loss,q_mean,fps,eval_mean,eval_std,eval_min,eval_max,wall";
 
+/// Where a run's metrics go: the CSV rows, the same rows as JSON lines, and the directory of
+/// TensorBoard's event files.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MetricsFiles {
+    /// The CSV rows.
+    pub csv: PathBuf,
+    /// The JSON lines.
+    pub jsonl: PathBuf,
+    /// TensorBoard's directory.
+    pub tensorboard: PathBuf,
+}
+
 /// Appends rows to the metrics files of a run directory.
 pub struct MetricsWriter {
     csv: File,
@@ -61,27 +73,26 @@ pub struct MetricsWriter {
 }
 
 impl MetricsWriter {
-    /// Open (append) the metrics of a run directory; TensorBoard events go to `dir/tb`.
-    pub fn open(dir: &Path) -> io::Result<MetricsWriter> {
-        let csv_path = dir.join("metrics.csv");
-        let new = !csv_path.exists();
+    /// Open (append) the metrics files `files`.
+    pub fn open(files: &MetricsFiles) -> io::Result<MetricsWriter> {
+        let new = !files.csv.exists();
         let mut csv = OpenOptions::new()
             .create(true)
             .append(true)
-            .open(&csv_path)?;
+            .open(&files.csv)?;
         if new {
             writeln!(csv, "{CSV_HEADER}")?;
         }
         let jsonl = OpenOptions::new()
             .create(true)
             .append(true)
-            .open(dir.join("metrics.jsonl"))?;
-        let tb = match EventWriter::create(&dir.join("tb")) {
+            .open(&files.jsonl)?;
+        let tb = match EventWriter::create(&files.tensorboard) {
             Ok(w) => Some(w),
             Err(e) => {
                 eprintln!(
                     "warning: no TensorBoard events ({}: {e})",
-                    dir.join("tb").display()
+                    files.tensorboard.display()
                 );
                 None
             }
@@ -168,15 +179,15 @@ impl MetricsWriter {
     }
 }
 
-/// The evaluation rows of a run directory's metrics.jsonl, in order.
-pub fn read_eval_rows(dir: &Path) -> io::Result<Vec<EvalRow>> {
-    read_eval_rows_counted(dir).map(|(rows, _)| rows)
+/// The evaluation rows of a metrics JSON-lines file, in order.
+pub fn read_eval_rows(jsonl: &Path) -> io::Result<Vec<EvalRow>> {
+    read_eval_rows_counted(jsonl).map(|(rows, _)| rows)
 }
 
 /// [`read_eval_rows`], and how many non-empty lines did not read as a metrics row (a line
 /// torn by a killed process, or a damaged file), left out.
-pub fn read_eval_rows_counted(dir: &Path) -> io::Result<(Vec<EvalRow>, usize)> {
-    let f = File::open(dir.join("metrics.jsonl"))?;
+pub fn read_eval_rows_counted(jsonl: &Path) -> io::Result<(Vec<EvalRow>, usize)> {
+    let f = File::open(jsonl)?;
     let mut rows = Vec::new();
     let mut unread = 0;
     for line in BufReader::new(f).lines() {
@@ -202,10 +213,9 @@ pub fn read_eval_rows_counted(dir: &Path) -> io::Result<(Vec<EvalRow>, usize)> {
 
 /// Drop metrics rows past `step` (a resume continues from its checkpoint's step, so rows
 /// written after that checkpoint by the interrupted run would otherwise repeat).
-pub fn truncate_after(dir: &Path, step: u64) -> io::Result<()> {
-    for (name, is_csv) in [("metrics.csv", true), ("metrics.jsonl", false)] {
-        let path = dir.join(name);
-        let Ok(text) = std::fs::read_to_string(&path) else {
+pub fn truncate_after(files: &MetricsFiles, step: u64) -> io::Result<()> {
+    for (path, is_csv) in [(&files.csv, true), (&files.jsonl, false)] {
+        let Ok(text) = std::fs::read_to_string(path) else {
             continue;
         };
         let kept: Vec<&str> = text
@@ -221,7 +231,7 @@ pub fn truncate_after(dir: &Path, step: u64) -> io::Result<()> {
                 s.is_none_or(|s| s <= step)
             })
             .collect();
-        crate::atomic::write(&path, (kept.join("\n") + "\n").as_bytes())?;
+        crate::atomic::write(path, (kept.join("\n") + "\n").as_bytes())?;
     }
     Ok(())
 }
@@ -252,12 +262,13 @@ mod tests {
             r#"{"kind":"eval","step":4000,"me"#.into(),
         ]
         .join("\n");
-        std::fs::write(dir.path().join("metrics.jsonl"), text).unwrap();
-        let (rows, unread) = read_eval_rows_counted(dir.path()).unwrap();
+        let jsonl = dir.path().join("rows.jsonl");
+        std::fs::write(&jsonl, text).unwrap();
+        let (rows, unread) = read_eval_rows_counted(&jsonl).unwrap();
         let got: Vec<(u64, f64)> = rows.iter().map(|r| (r.step, r.mean)).collect();
         assert_eq!(got, [(1000, 5.0), (2000, 6.0)]);
         assert_eq!(unread, 4);
-        assert_eq!(read_eval_rows(dir.path()).unwrap().len(), 2);
+        assert_eq!(read_eval_rows(&jsonl).unwrap().len(), 2);
         assert!(read_eval_rows(&dir.path().join("none")).is_err());
     }
 }

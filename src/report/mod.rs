@@ -7,4 +7,6 @@ pub mod stats;
 pub mod tboard;
 pub mod video;
 
-pub use metrics::{EvalRow, MetricsWriter, TrainRow, read_eval_rows, read_eval_rows_counted};
+pub use metrics::{
+    EvalRow, MetricsFiles, MetricsWriter, TrainRow, read_eval_rows, read_eval_rows_counted,
+};

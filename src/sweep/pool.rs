@@ -13,6 +13,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use super::*;
+use crate::train::RunDir;
 
 /// The file in each run directory that takes a local sweep's child output.
 pub(super) const LOG_FILE: &str = "sweep.log";
@@ -146,16 +147,7 @@ pub(super) fn describe(st: ExitStatus) -> String {
 
 /// `final_eval` and `wall_seconds` of a run's `summary.json`, where present.
 pub(super) fn read_summary(dir: &Path) -> (Option<f64>, Option<f64>) {
-    let summary = fs::read(dir.join("summary.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
-    let field = |k: &str| {
-        summary
-            .as_ref()
-            .and_then(|s| s.get(k))
-            .and_then(serde_json::Value::as_f64)
-    };
-    (field("final_eval"), field("wall_seconds"))
+    RunDir::unlocked(dir).finished_eval_and_wall()
 }
 
 pub(super) fn tag(pos: usize, n: usize, what: &str) -> String {
@@ -287,7 +279,7 @@ pub(super) fn run_pool(
             let r = running.remove(i);
             let run = &runs[r.pos];
             let secs = r.started.elapsed().as_secs_f64();
-            let finished = run.dir.join("summary.json").is_file();
+            let finished = RunDir::unlocked(&run.dir).finished();
             let row = match exited {
                 Ok(st) if st.success() && (finished || !r.signalled) => {
                     eprintln!("{} {} in {secs:.0} s", tag(r.pos, n, "done"), run.name);

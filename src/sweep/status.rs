@@ -1,12 +1,8 @@
 //! Where each run of a sweep stands, read from its directory, and the check that existing
 //! run directories are the spec's.
 
-use std::fs::{self};
-use std::path::PathBuf;
-
 use toml::Value;
 
-use crate::train::rundir::read_config_file;
 use crate::train::{RunDir, TrainConfig};
 
 use super::*;
@@ -41,33 +37,16 @@ impl RunStatus {
 /// finished run extended by hand and stopped short of its new total is resumable.
 pub fn status(run: &RunSpec, steps: Option<u64>) -> RunStatus {
     let dir = RunDir::unlocked(&run.dir);
-    let summary = run.dir.join("summary.json");
-    let json_step = |path: PathBuf, key: &str| {
-        fs::read(path)
-            .ok()
-            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-            .and_then(|v| v[key].as_u64())
-    };
     let latest = dir.latest();
     let resumable = latest.is_some();
-    let at = || {
-        latest
-            .as_ref()
-            .and_then(|ck| json_step(ck.join("trainer.json"), "step"))
-    };
+    let (at, going_to) = latest.as_ref().map_or((None, None), |ck| ck.progress());
     // Without the spec's steps, the run's own: the total its latest checkpoint was going to
     // (a run extended by hand past an earlier finish is not complete until it gets there).
-    let target = steps.or_else(|| {
-        latest
-            .as_ref()
-            .and_then(|ck| json_step(ck.join("trainer.json"), "steps"))
-    });
-    if summary.is_file()
-        && (target.is_none() || !resumable || json_step(summary.clone(), "steps") >= target)
-    {
+    let target = steps.or(going_to);
+    if dir.finished() && (target.is_none() || !resumable || dir.finished_steps() >= target) {
         RunStatus::Complete
     } else if resumable {
-        match (target, at()) {
+        match (target, at) {
             (Some(s), Some(at)) if at >= s => RunStatus::Complete,
             _ => RunStatus::Resumable,
         }
@@ -122,11 +101,11 @@ pub(super) fn differing_keys(
 pub fn check_existing(spec: &SweepSpec, runs: &[RunSpec]) -> Result<(), SweepError> {
     let mut problems = Vec::new();
     for run in runs {
-        let config = run.dir.join("config.toml");
-        if !config.is_file() {
+        let dir = RunDir::unlocked(&run.dir);
+        if !RunDir::is_run(&run.dir) {
             continue;
         }
-        let theirs = read_config_file(&config).map_err(|e| input(e.to_string()))?;
+        let theirs = dir.read_config().map_err(|e| input(e.to_string()))?;
         let mut ours = planned_config(run, spec).map_err(input)?;
         // A run records the look its machine picked for `auto`.
         if ours.env.look == crate::render::RenderLook::Auto {
@@ -147,8 +126,7 @@ pub fn check_existing(spec: &SweepSpec, runs: &[RunSpec]) -> Result<(), SweepErr
                 diff.join("; ")
             ));
         } else if status(run, spec.steps) == RunStatus::New
-            && (run.dir.join("metrics.jsonl").is_file()
-                || run.dir.join("checkpoints/best").is_dir())
+            && dir.has_progress()
             && !crate::train::rundir::in_use(&run.dir)
         {
             problems.push(format!(

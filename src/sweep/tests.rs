@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use crate::agent::Preset;
 use crate::env::ObsMode;
-use crate::train::{RunDir, TrainConfig};
+use crate::train::{Checkpoint, RunDir, TrainConfig};
 
 use super::grid::*;
 use super::pool::*;
@@ -322,48 +322,42 @@ fn status_reads_the_run_directory() {
     fs::create_dir_all(&run.dir).unwrap();
     fs::write(run.dir.join(LOG_FILE), "log").unwrap();
     assert_eq!(status(&run, None), RunStatus::New);
-    let old = run.dir.join("checkpoints").join(".latest.old");
+    let dir = RunDir::unlocked(&run.dir);
+    let latest = dir.checkpoint(Checkpoint::Latest);
+    // The previous latest checkpoint, as a swap that was cut leaves it.
+    let old = latest.path.with_file_name(".latest.old");
     fs::create_dir_all(&old).unwrap();
-    fs::write(old.join("trainer.json"), "{}").unwrap();
+    fs::write(old.join(latest.trainer().file_name().unwrap()), "{}").unwrap();
     assert_eq!(status(&run, None), RunStatus::Resumable);
     fs::remove_dir_all(old).unwrap();
-    let latest = run.dir.join("checkpoints").join("latest");
-    fs::create_dir_all(&latest).unwrap();
-    fs::write(latest.join("agent.ckpt"), "").unwrap();
+    fs::create_dir_all(&latest.path).unwrap();
+    fs::write(latest.agent(), "").unwrap();
     assert_eq!(status(&run, None), RunStatus::New);
-    fs::write(latest.join("trainer.json"), "{}").unwrap();
+    fs::write(latest.trainer(), "{}").unwrap();
     assert_eq!(status(&run, None), RunStatus::Resumable);
     // Stopped at or past the spec's steps: nothing left to resume.
-    fs::write(latest.join("trainer.json"), r#"{"step": 2376}"#).unwrap();
+    fs::write(latest.trainer(), r#"{"step": 2376}"#).unwrap();
     assert_eq!(status(&run, Some(2000)), RunStatus::Complete);
     assert_eq!(status(&run, Some(2376)), RunStatus::Complete);
     assert_eq!(status(&run, Some(3000)), RunStatus::Resumable);
     assert_eq!(status(&run, None), RunStatus::Resumable);
-    fs::write(run.dir.join("summary.json"), "{}").unwrap();
+    fs::write(dir.summary_file(), "{}").unwrap();
     assert_eq!(status(&run, None), RunStatus::Complete);
     // A finished run short of the spec's steps is resumed to them.
-    fs::write(run.dir.join("summary.json"), r#"{"steps": 2000}"#).unwrap();
+    fs::write(dir.summary_file(), r#"{"steps": 2000}"#).unwrap();
     assert_eq!(status(&run, Some(2000)), RunStatus::Complete);
     assert_eq!(status(&run, Some(1000)), RunStatus::Complete);
     assert_eq!(status(&run, Some(4000)), RunStatus::Resumable);
     // Finished at 2000, extended by hand to 4000 and stopped at 3000: without the spec's
     // steps the run's own total counts.
-    fs::write(
-        latest.join("trainer.json"),
-        r#"{"step": 3000, "steps": 4000}"#,
-    )
-    .unwrap();
+    fs::write(latest.trainer(), r#"{"step": 3000, "steps": 4000}"#).unwrap();
     assert_eq!(status(&run, None), RunStatus::Resumable);
     assert_eq!(status(&run, Some(2000)), RunStatus::Complete);
     assert_eq!(status(&run, Some(5000)), RunStatus::Resumable);
     // Its checkpoint at the new total, the summary not yet rewritten: nothing to resume.
-    fs::write(
-        latest.join("trainer.json"),
-        r#"{"step": 4000, "steps": 4000}"#,
-    )
-    .unwrap();
+    fs::write(latest.trainer(), r#"{"step": 4000, "steps": 4000}"#).unwrap();
     assert_eq!(status(&run, None), RunStatus::Complete);
-    fs::write(run.dir.join("summary.json"), r#"{"steps": 4000}"#).unwrap();
+    fs::write(dir.summary_file(), r#"{"steps": 4000}"#).unwrap();
     assert_eq!(status(&run, None), RunStatus::Complete);
     assert_eq!(status(&run, Some(5000)), RunStatus::Resumable);
 }
@@ -384,7 +378,8 @@ fn existing_runs_must_be_the_specs() {
     check_existing(&spec, &runs).unwrap();
     let write = |run: &RunSpec, cfg: &TrainConfig| {
         fs::create_dir_all(&run.dir).unwrap();
-        fs::write(run.dir.join("config.toml"), toml::to_string(cfg).unwrap()).unwrap();
+        let config = RunDir::unlocked(&run.dir).config_file();
+        fs::write(config, toml::to_string(cfg).unwrap()).unwrap();
     };
     let mut same = planned_config(&runs[0], &spec).unwrap();
     same.threads = 1;
@@ -416,7 +411,8 @@ fn existing_runs_must_be_the_specs() {
         "{e}"
     );
     write(&runs[1], &planned_config(&runs[1], &spec).unwrap());
-    fs::write(runs[1].dir.join("metrics.jsonl"), "{}\n").unwrap();
+    let metrics = RunDir::unlocked(&runs[1].dir).metrics();
+    fs::write(metrics.jsonl, "{}\n").unwrap();
     let e = check_existing(&spec, &runs).unwrap_err().to_string();
     assert!(e.contains("has trained but has no checkpoint"), "{e}");
     assert!(!e.contains(&runs[0].name), "{e}");
@@ -466,13 +462,13 @@ fn local_runs_skip_resume_start_and_survive_interrupts() {
     let runs = expand(&spec).unwrap();
     fs::create_dir_all(&runs[0].dir).unwrap();
     fs::write(
-        runs[0].dir.join("summary.json"),
+        RunDir::unlocked(&runs[0].dir).summary_file(),
         r#"{"final_eval": 512.5, "wall_seconds": 80.0}"#,
     )
     .unwrap();
-    let latest = runs[2].dir.join("checkpoints").join("latest");
-    fs::create_dir_all(&latest).unwrap();
-    fs::write(latest.join("trainer.json"), "{}").unwrap();
+    let latest = RunDir::unlocked(&runs[2].dir).checkpoint(Checkpoint::Latest);
+    fs::create_dir_all(&latest.path).unwrap();
+    fs::write(latest.trainer(), "{}").unwrap();
     let signals = AtomicUsize::new(0);
     let report = run_pool(&spec, &runs, 2, &fake, &signals).unwrap();
     assert!(!report.interrupted);

@@ -412,7 +412,7 @@ mod tests {
         let run = super::super::RunDir::create(&dir.path().join("r"), false).unwrap();
         run.write_config(&m, &super::super::Meta::now("train test"))
             .unwrap();
-        let saved = std::fs::read_to_string(run.path.join("config.toml")).unwrap();
+        let saved = std::fs::read_to_string(run.config_file()).unwrap();
         assert!(saved.contains("[meta]"), "{saved}");
         assert_eq!(c.merge_file(&saved).unwrap(), m);
         // A value of the wrong type names its key, at the top level and in a table.

@@ -9,6 +9,7 @@ pub mod playback;
 pub mod rundir;
 mod save;
 mod setup;
+mod state;
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -26,7 +27,8 @@ use crate::report::{EvalRow, MetricsWriter, TrainRow};
 pub use config::TrainConfig;
 use episode::{current_observation, frame_of};
 pub use episode::{episode_seed, eval_seed, eval_seeds, held_out_seeds, run_episodes, stats_row};
-pub use rundir::{Checkpoint, EpisodeLosses, LoopState, Meta, RunDir, Timers};
+pub use rundir::{Checkpoint, Meta, RunDir};
+pub use state::{EpisodeLosses, LoopState, Timers};
 
 /// The most episodes one evaluation or recording runs (`--episodes`, `eval_episodes`).
 pub const MAX_EPISODES: usize = 100_000;
@@ -427,7 +429,7 @@ impl Trainer {
                 let checkpoint = self
                     .dir
                     .latest()
-                    .map(|p| p.display().to_string())
+                    .map(|ck| ck.path.display().to_string())
                     .unwrap_or_else(|| "none yet (no checkpoint was saved before)".into());
                 return Err(TrainError::Diverged {
                     what,
@@ -456,7 +458,7 @@ impl Trainer {
         let t = Instant::now();
         self.metrics
             .train(&row)
-            .map_err(|e| TrainError::io(&self.dir.path.join("metrics.csv"), e))?;
+            .map_err(|e| TrainError::io(&self.dir.metrics().csv, e))?;
         self.st.timers.io += t.elapsed().as_secs_f64();
         self.st.episode += 1;
         Ok(())
@@ -471,8 +473,7 @@ impl Trainer {
         }
         let stem = self
             .dir
-            .path
-            .join("videos")
+            .videos_dir()
             .join(format!("eval_{:08}", self.st.step));
         let returns = run_episodes(
             self.eval_env.as_mut().expect("made above"),
@@ -491,7 +492,7 @@ impl Trainer {
         let t = Instant::now();
         self.metrics
             .eval(&row)
-            .map_err(|e| TrainError::io(&self.dir.path.join("metrics.csv"), e))?;
+            .map_err(|e| TrainError::io(&self.dir.metrics().csv, e))?;
         self.st.last_eval = Some(row.mean);
         if self.st.best_eval.is_none_or(|b| row.mean > b) {
             self.st.best_eval = Some(row.mean);

@@ -10,7 +10,7 @@ use crate::env::{Env, EnvConfig, ObsMode};
 use crate::render::{GlChoice, RenderLook};
 use crate::report::EvalRow;
 use crate::report::video::Video;
-use crate::train::rundir::{Checkpoint, read_config_file};
+use crate::train::rundir::{Checkpoint, CheckpointDir, POLICY_FILE, RunDir};
 use crate::train::{
     MAX_EPISODES, TrainConfig, TrainError, eval_seeds, held_out_seeds, run_episodes, stats_row,
 };
@@ -21,14 +21,15 @@ use crate::train::{
 pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, PathBuf), TrainError> {
     let input = |m: String| TrainError::Input(m);
     if arg.is_dir() {
-        if !arg.join("config.toml").is_file() {
+        if !RunDir::is_run(arg) {
             return Err(input(format!(
                 "{} is not a run directory (no config.toml)",
                 arg.display()
             )));
         }
+        let run = RunDir::unlocked(arg);
         let (found, ck) = [which, Checkpoint::Latest]
-            .map(|c| (c, arg.join("checkpoints").join(c.name()).join("agent.ckpt")))
+            .map(|c| (c, run.checkpoint(c).agent()))
             .into_iter()
             .find(|(_, p)| p.is_file())
             .ok_or_else(|| input(format!("{} has no checkpoint", arg.display())))?;
@@ -41,8 +42,7 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
         return Ok((arg.to_path_buf(), ck));
     }
     if arg.is_file() {
-        let name = arg.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        if name != "agent.ckpt" && name != "policy.safetensors" {
+        if CheckpointDir::of_file(arg).is_none() {
             return Err(input(format!(
                 "{} is neither a run directory nor a checkpoint (RUN/checkpoints/NAME/agent.ckpt \
                  or policy.safetensors)",
@@ -52,7 +52,7 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
         let run = arg
             .ancestors()
             .nth(3)
-            .filter(|r| r.join("config.toml").is_file())
+            .filter(|r| RunDir::is_run(r))
             .ok_or_else(|| {
                 input(format!(
                     "{} is not inside a run directory (RUN/checkpoints/NAME/agent.ckpt or policy.safetensors)",
@@ -64,22 +64,16 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
     Err(input(format!("{} does not exist", arg.display())))
 }
 
-/// Whether checkpoint file `ck` is a policy file (acting weights only) rather than an agent
-/// checkpoint.
-fn is_policy_file(ck: &Path) -> bool {
-    ck.file_name().is_some_and(|n| n == "policy.safetensors")
-}
-
 /// The policy description saved with checkpoint `ck`: a policy file's own, else that of the
 /// `policy.safetensors` beside an `agent.ckpt`. `None` where there is none (older runs). A
 /// policy file beside an agent checkpoint that cannot be read is reported and passed over,
 /// since the agent checkpoint holds the weights.
 pub fn saved_description(ck: &Path) -> Result<Option<serde_json::Value>, TrainError> {
-    let is_policy = is_policy_file(ck);
+    let is_policy = CheckpointDir::is_policy_file(ck);
     let file = if is_policy {
         ck.to_path_buf()
     } else {
-        ck.with_file_name("policy.safetensors")
+        ck.with_file_name(POLICY_FILE)
     };
     if !is_policy && !file.is_file() {
         return Ok(None);
@@ -150,7 +144,7 @@ pub fn check_against_saved(
     Err(TrainError::Input(format!(
         "{} does not match the policy saved with {}: {}{} (restore config.toml to the run's \
          settings)",
-        run.join("config.toml").display(),
+        RunDir::unlocked(run).config_file().display(),
         ck.display(),
         shown.join("; "),
         if more > 0 {
@@ -182,7 +176,7 @@ pub fn load_agent(
     )
     .map_err(|e| TrainError::Input(format!("{}: {e}", run.display())))?;
     check_against_saved(desc, ck, run, &agent, env)?;
-    let loaded = if is_policy_file(ck) {
+    let loaded = if CheckpointDir::is_policy_file(ck) {
         policy_file::load_weights(&mut agent, ck)
     } else {
         agent.load(ck)
@@ -194,12 +188,7 @@ pub fn load_agent(
 
 /// The env step a checkpoint was saved at (its `info.json` or `trainer.json`), if recorded.
 pub fn checkpoint_step(ck: &Path) -> Option<u64> {
-    let dir = ck.parent()?;
-    ["info.json", "trainer.json"].iter().find_map(|f| {
-        let v: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(dir.join(f)).ok()?).ok()?;
-        v.get("step")?.as_u64()
-    })
+    CheckpointDir::of_file(ck)?.saved_step()
 }
 
 /// Training episodes a run has begun, at most: from its latest checkpoint's loop state, and
@@ -209,10 +198,9 @@ fn training_episodes(run: &Path, cfg: &TrainConfig) -> u64 {
         .map(|t| t.episode_env_steps() as u64)
         .unwrap_or(1)
         .max(1);
-    let saved = std::fs::read(run.join("checkpoints/latest/trainer.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-        .and_then(|v| v.get("episode")?.as_u64())
+    let saved = RunDir::unlocked(run)
+        .checkpoint(Checkpoint::Latest)
+        .episodes()
         .unwrap_or(0);
     (cfg.steps / per_episode + 1).max(saved + 1)
 }
@@ -252,9 +240,11 @@ pub fn evaluate(
         )));
     }
     let (run, ck) = locate_checkpoint(arg, which)?;
-    let mut cfg = read_config_file(&run.join("config.toml"))?;
-    cfg.validate()
-        .map_err(|e| TrainError::Input(format!("{}: {e}", run.join("config.toml").display())))?;
+    let mut cfg = RunDir::unlocked(&run).read_config()?;
+    cfg.validate().map_err(|e| {
+        let config = RunDir::unlocked(&run).config_file();
+        TrainError::Input(format!("{}: {e}", config.display()))
+    })?;
     let desc = saved_description(&ck)?;
     keep_trained_look(&mut cfg.env, desc.as_ref());
     let mut env = Env::new(cfg.env.clone())?;
@@ -269,7 +259,7 @@ pub fn evaluate(
         .map_err(TrainError::Input)?;
     }
     let mut agent = load_agent(&run, &ck, &cfg, &env, desc.as_ref())?;
-    let videos = run.join("videos");
+    let videos = RunDir::unlocked(&run).videos_dir();
     if video {
         std::fs::create_dir_all(&videos).map_err(|e| TrainError::io(&videos, e))?;
     }
@@ -370,7 +360,7 @@ pub fn record(o: &RecordOptions, mut done: impl FnMut(&Recording)) -> Result<(),
         }
         Some(policy) => {
             let (run, ck) = locate_checkpoint(policy, Checkpoint::Best)?;
-            let mut cfg = read_config_file(&run.join("config.toml"))?;
+            let mut cfg = RunDir::unlocked(&run).read_config()?;
             if cfg.env.task != task {
                 return Err(TrainError::Input(format!(
                     "{} was trained on '{}', not '{task}'",

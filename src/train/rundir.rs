@@ -6,9 +6,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::TrainError;
 use super::config::TrainConfig;
-use crate::env::EnvSnapshot;
+use super::state::LoopState;
+use super::{RunSummary, TrainError};
+use crate::report::MetricsFiles;
 
 /// Metadata written beside the config.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -40,93 +41,6 @@ impl Meta {
     }
 }
 
-/// Everything of the train loop that a resume needs besides networks and replay.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-pub struct LoopState {
-    /// Env steps done.
-    pub step: u64,
-    /// Agent steps done.
-    pub agent_steps: u64,
-    /// Episodes started.
-    pub episode: u64,
-    /// Return of the current episode so far.
-    pub episode_return: f64,
-    /// Gradient updates done.
-    pub updates: u64,
-    /// Best mean evaluation return.
-    pub best_eval: Option<f64>,
-    /// Last mean evaluation return.
-    pub last_eval: Option<f64>,
-    /// Wall-clock seconds of the run before this process (resumes add up).
-    pub wall: f64,
-    /// Replay sampler RNG (PCG state), hex.
-    pub replay_rng: String,
-    /// The env mid-episode.
-    pub env: Option<EnvSnapshot>,
-    /// Seconds spent per phase (env, act, sample, update, eval, io).
-    pub timers: Timers,
-    /// The current episode's update losses so far (absent in older checkpoints: zero).
-    #[serde(default)]
-    pub episode_losses: EpisodeLosses,
-    /// The env steps the run was going to when the checkpoint was saved: config.toml's, or
-    /// the `--steps` of the resume that extended it (absent in older checkpoints:
-    /// config.toml's).
-    #[serde(default)]
-    pub steps: Option<u64>,
-}
-
-/// The sums of one episode's update losses, each over the updates that computed it (a
-/// delayed actor computes no actor loss).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct EpisodeLosses {
-    critic: (f64, u64),
-    actor: (f64, u64),
-    q: (f64, u64),
-}
-
-impl EpisodeLosses {
-    /// Adds an update's losses.
-    pub fn add(&mut self, s: &crate::agent::UpdateStats) {
-        for (acc, v) in [
-            (&mut self.critic, s.critic_loss),
-            (&mut self.actor, s.actor_loss),
-            (&mut self.q, s.q_mean),
-        ] {
-            if let Some(v) = v {
-                acc.0 += v as f64;
-                acc.1 += 1;
-            }
-        }
-    }
-
-    /// The mean critic loss, actor loss and Q of the episode; NaN for one no update computed.
-    pub fn means(&self) -> (f64, f64, f64) {
-        let mean = |(s, n): (f64, u64)| if n == 0 { f64::NAN } else { s / n as f64 };
-        (mean(self.critic), mean(self.actor), mean(self.q))
-    }
-}
-
-/// Wall-clock seconds spent in each phase of the loop.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-pub struct Timers {
-    /// Env stepping and rendering.
-    pub env: f64,
-    /// Acting (policy forward).
-    pub act: f64,
-    /// Replay push and sample.
-    pub replay: f64,
-    /// Gradient updates.
-    pub update: f64,
-    /// Evaluation and videos.
-    pub eval: f64,
-    /// Checkpoints, metrics, plots.
-    pub io: f64,
-    /// With the actor thread: the learner waiting for the actor's next transition (then
-    /// `env` and `act` are the actor thread's own time, spent beside the learner's).
-    #[serde(default)]
-    pub wait: f64,
-}
-
 /// A run directory. One made by [`RunDir::claim`], [`RunDir::create`] or [`RunDir::open`] holds the directory's
 /// lock (an exclusive `flock` on its `.lock` file) until it is dropped, so that no second
 /// process trains into, resumes or overwrites a run that one is training.
@@ -138,6 +52,153 @@ pub struct RunDir {
 
 /// The file whose `flock` marks a run directory in use; it holds the owner's process id.
 pub const LOCK_FILE: &str = ".lock";
+
+/// The run's settings, every value resolved, with its `[meta]`.
+const CONFIG_FILE: &str = "config.toml";
+/// The end-of-run summary ([`crate::train::RunSummary`]), written when a run finishes.
+const SUMMARY_FILE: &str = "summary.json";
+/// A row per training episode and per evaluation, as CSV.
+const METRICS_CSV: &str = "metrics.csv";
+/// The same rows as JSON lines.
+const METRICS_JSONL: &str = "metrics.jsonl";
+/// TensorBoard's event files.
+const TENSORBOARD_DIR: &str = "tb";
+/// Rollout videos.
+const VIDEOS_DIR: &str = "videos";
+/// Plots.
+const PLOTS_DIR: &str = "plots";
+/// The learning curve under [`PLOTS_DIR`].
+const LEARNING_CURVE: &str = "learning_curve.png";
+/// The checkpoints, a directory each.
+const CHECKPOINTS_DIR: &str = "checkpoints";
+/// A checkpoint's whole agent: networks, optimisers, noise.
+pub const AGENT_FILE: &str = "agent.ckpt";
+/// A checkpoint's policy file: the acting weights and the policy's description.
+pub const POLICY_FILE: &str = "policy.safetensors";
+/// A latest checkpoint's replay buffer.
+const REPLAY_FILE: &str = "replay.bin";
+/// A latest checkpoint's loop state ([`LoopState`]).
+const TRAINER_FILE: &str = "trainer.json";
+/// A best checkpoint's step and evaluation.
+const INFO_FILE: &str = "info.json";
+
+/// The files of one checkpoint directory (`checkpoints/best`, `checkpoints/latest`, or the
+/// temporary directory a checkpoint is written into).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CheckpointDir {
+    /// Its path.
+    pub path: PathBuf,
+}
+
+/// What a run's JSON files record of its progress, each field read where the file has it:
+/// the env step a checkpoint was saved at, the total it was going to, the episodes begun, and
+/// a finished run's last evaluation and wall-clock.
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+struct Progress {
+    step: Option<u64>,
+    steps: Option<u64>,
+    episode: Option<u64>,
+    final_eval: Option<f64>,
+    wall_seconds: Option<f64>,
+}
+
+/// The [`Progress`] fields of a JSON file; all absent where it is missing or does not read.
+fn progress(path: &Path) -> Progress {
+    std::fs::read(path)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or_default()
+}
+
+impl CheckpointDir {
+    /// The checkpoint directory that holds checkpoint file `file` (an agent checkpoint or a
+    /// policy file), where it has one of those names.
+    pub fn of_file(file: &Path) -> Option<CheckpointDir> {
+        let name = file.file_name()?;
+        let path = file.parent()?.to_path_buf();
+        (name == AGENT_FILE || name == POLICY_FILE).then_some(CheckpointDir { path })
+    }
+
+    /// Whether `file` is named as a policy file (acting weights only) rather than an agent
+    /// checkpoint.
+    pub fn is_policy_file(file: &Path) -> bool {
+        file.file_name().is_some_and(|n| n == POLICY_FILE)
+    }
+
+    /// The whole agent.
+    pub fn agent(&self) -> PathBuf {
+        self.path.join(AGENT_FILE)
+    }
+
+    /// The policy file.
+    pub fn policy(&self) -> PathBuf {
+        self.path.join(POLICY_FILE)
+    }
+
+    /// The replay buffer (latest checkpoints that save it).
+    pub fn replay(&self) -> PathBuf {
+        self.path.join(REPLAY_FILE)
+    }
+
+    /// The loop state (latest checkpoints).
+    pub fn trainer(&self) -> PathBuf {
+        self.path.join(TRAINER_FILE)
+    }
+
+    /// The step and evaluation (best checkpoints).
+    pub fn info(&self) -> PathBuf {
+        self.path.join(INFO_FILE)
+    }
+
+    /// Whether it holds a loop state, as a whole latest checkpoint does.
+    pub fn has_trainer(&self) -> bool {
+        self.trainer().is_file()
+    }
+
+    /// Reads the loop state.
+    pub fn read_trainer(&self) -> Result<LoopState, TrainError> {
+        let path = self.trainer();
+        let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+        serde_json::from_slice(&bytes).map_err(|e| {
+            TrainError::Input(format!(
+                "corrupt checkpoint {}: {TRAINER_FILE}: {e}",
+                self.path.display()
+            ))
+        })
+    }
+
+    /// Writes the loop state.
+    pub fn write_trainer(&self, st: &LoopState) -> Result<(), TrainError> {
+        write_atomic(&self.trainer(), &serde_json::to_vec(st).expect("json"))
+    }
+
+    /// Writes a best checkpoint's step and evaluation.
+    pub fn write_info(&self, step: u64, eval_mean: Option<f64>) -> Result<(), TrainError> {
+        let json =
+            serde_json::to_vec_pretty(&serde_json::json!({"step": step, "eval_mean": eval_mean}))
+                .expect("json");
+        write_atomic(&self.info(), &json)
+    }
+
+    /// The env step the checkpoint was saved at, from its info or loop state, if recorded.
+    pub fn saved_step(&self) -> Option<u64> {
+        [self.info(), self.trainer()]
+            .iter()
+            .find_map(|f| progress(f).step)
+    }
+
+    /// From the loop state, if it records them: the env step it was saved at, and the total
+    /// the run was going to.
+    pub fn progress(&self) -> (Option<u64>, Option<u64>) {
+        let p = progress(&self.trainer());
+        (p.step, p.steps)
+    }
+
+    /// The training episodes begun, from the loop state, if it records them.
+    pub fn episodes(&self) -> Option<u64> {
+        progress(&self.trainer()).episode
+    }
+}
 
 /// Takes the lock of the run directory `path` (which exists), or says which process holds it.
 fn lock(path: &Path) -> Result<std::fs::File, TrainError> {
@@ -198,6 +259,85 @@ impl RunDir {
         }
     }
 
+    /// Whether `path` is a run directory: it holds a config.toml.
+    pub fn is_run(path: &Path) -> bool {
+        path.join(CONFIG_FILE).is_file()
+    }
+
+    /// Its settings.
+    pub fn config_file(&self) -> PathBuf {
+        self.path.join(CONFIG_FILE)
+    }
+
+    /// Its end-of-run summary.
+    pub fn summary_file(&self) -> PathBuf {
+        self.path.join(SUMMARY_FILE)
+    }
+
+    /// Its metrics: the CSV, the JSON lines and the TensorBoard events.
+    pub fn metrics(&self) -> MetricsFiles {
+        MetricsFiles {
+            csv: self.path.join(METRICS_CSV),
+            jsonl: self.path.join(METRICS_JSONL),
+            tensorboard: self.path.join(TENSORBOARD_DIR),
+        }
+    }
+
+    /// Its rollout videos.
+    pub fn videos_dir(&self) -> PathBuf {
+        self.path.join(VIDEOS_DIR)
+    }
+
+    /// Its learning-curve plot.
+    pub fn learning_curve(&self) -> PathBuf {
+        self.path.join(PLOTS_DIR).join(LEARNING_CURVE)
+    }
+
+    /// Its checkpoint `which`, whether saved or not.
+    pub fn checkpoint(&self, which: Checkpoint) -> CheckpointDir {
+        CheckpointDir {
+            path: self.path.join(CHECKPOINTS_DIR).join(which.name()),
+        }
+    }
+
+    /// Whether it has a summary: the run finished.
+    pub fn finished(&self) -> bool {
+        self.summary_file().is_file()
+    }
+
+    /// The env steps its summary records, where it has one that records them.
+    pub fn finished_steps(&self) -> Option<u64> {
+        progress(&self.summary_file()).steps
+    }
+
+    /// The last evaluation's mean return and the wall-clock seconds its summary records,
+    /// each where it has one that records it.
+    pub fn finished_eval_and_wall(&self) -> (Option<f64>, Option<f64>) {
+        let p = progress(&self.summary_file());
+        (p.final_eval, p.wall_seconds)
+    }
+
+    /// Its summary: `None` where it has none (it has not finished), an error where the file
+    /// does not read.
+    pub fn read_summary(&self) -> Option<Result<RunSummary, String>> {
+        let bytes = std::fs::read(self.summary_file()).ok()?;
+        Some(serde_json::from_slice(&bytes).map_err(|e| e.to_string()))
+    }
+
+    /// Writes its summary.
+    pub fn write_summary(&self, s: &RunSummary) -> Result<(), TrainError> {
+        write_atomic(
+            &self.summary_file(),
+            &serde_json::to_vec_pretty(s).expect("json"),
+        )
+    }
+
+    /// Whether it holds training output that only a checkpoint could resume: metrics rows or
+    /// a best checkpoint.
+    pub fn has_progress(&self) -> bool {
+        self.metrics().jsonl.is_file() || self.checkpoint(Checkpoint::Best).path.is_dir()
+    }
+
     /// Create a new run directory, locked: [`RunDir::claim`], then [`RunDir::clear`].
     pub fn create(path: &Path, force: bool) -> Result<RunDir, TrainError> {
         let dir = RunDir::claim(path, force)?;
@@ -250,24 +390,19 @@ impl RunDir {
     /// [`RunDir::claim`] was forced over one) and make the subdirectories of a new run.
     pub fn clear(&self) -> Result<(), TrainError> {
         let path = &self.path;
-        for sub in ["checkpoints", "videos", "plots", "tb"] {
+        for sub in [CHECKPOINTS_DIR, VIDEOS_DIR, PLOTS_DIR, TENSORBOARD_DIR] {
             let p = path.join(sub);
             if p.exists() {
                 std::fs::remove_dir_all(&p).map_err(|e| TrainError::io(&p, e))?;
             }
         }
-        for f in [
-            "metrics.csv",
-            "metrics.jsonl",
-            "summary.json",
-            "config.toml",
-        ] {
+        for f in [METRICS_CSV, METRICS_JSONL, SUMMARY_FILE, CONFIG_FILE] {
             let p = path.join(f);
             if p.exists() {
                 std::fs::remove_file(&p).map_err(|e| TrainError::io(&p, e))?;
             }
         }
-        for sub in ["checkpoints", "videos", "plots"] {
+        for sub in [CHECKPOINTS_DIR, VIDEOS_DIR, PLOTS_DIR] {
             std::fs::create_dir_all(path.join(sub))
                 .map_err(|e| TrainError::io(&path.join(sub), e))?;
         }
@@ -276,7 +411,7 @@ impl RunDir {
 
     /// Open an existing run directory for resume, locked.
     pub fn open(path: &Path) -> Result<RunDir, TrainError> {
-        if !path.join("config.toml").is_file() {
+        if !RunDir::is_run(path) {
             return Err(TrainError::Input(format!(
                 "{} is not a run directory (no config.toml); --resume takes a directory made by `ddpg-pixels train`",
                 path.display()
@@ -314,37 +449,39 @@ impl RunDir {
             "# ddpg-pixels run configuration: every resolved value. `ddpg-pixels train --config` takes this file\n# (the [meta] table is ignored there).\n{}",
             toml::to_string_pretty(&t).expect("config serialises")
         );
-        write_atomic(&self.path.join("config.toml"), text.as_bytes())
+        write_atomic(&self.config_file(), text.as_bytes())
     }
 
     /// Read config.toml back (without its meta).
     pub fn read_config(&self) -> Result<TrainConfig, TrainError> {
-        read_config_file(&self.path.join("config.toml"))
+        read_config_file(&self.config_file())
     }
 
-    /// Directory of the latest checkpoint (falls back to the previous one if a swap was cut).
-    pub fn latest(&self) -> Option<PathBuf> {
-        let c = self.path.join("checkpoints");
+    /// The latest checkpoint (falls back to the previous one if a swap was cut).
+    pub fn latest(&self) -> Option<CheckpointDir> {
+        let c = self.path.join(CHECKPOINTS_DIR);
         let name = Checkpoint::Latest.name();
         [c.join(name), c.join(format!(".{name}.old"))]
             .into_iter()
-            .find(|p| p.join("trainer.json").is_file())
+            .map(|path| CheckpointDir { path })
+            .find(CheckpointDir::has_trainer)
     }
 
     /// Write a checkpoint directory through `write` into a temporary directory, then swap it in
     /// as `checkpoints/<name>`.
     pub fn save_checkpoint(
         &self,
-        name: &str,
-        write: impl FnOnce(&Path) -> Result<(), TrainError>,
+        which: Checkpoint,
+        write: impl FnOnce(&CheckpointDir) -> Result<(), TrainError>,
     ) -> Result<PathBuf, TrainError> {
-        let c = self.path.join("checkpoints");
+        let c = self.path.join(CHECKPOINTS_DIR);
+        let name = which.name();
         let tmp = c.join(format!(".{name}.tmp"));
         let old = c.join(format!(".{name}.old"));
         let dst = c.join(name);
         let _ = std::fs::remove_dir_all(&tmp);
         std::fs::create_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
-        if let Err(e) = write(&tmp) {
+        if let Err(e) = write(&CheckpointDir { path: tmp.clone() }) {
             let _ = std::fs::remove_dir_all(&tmp);
             return Err(e);
         }
@@ -443,7 +580,7 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         let path = tmp.path().join("run");
         let held = RunDir::create(&path, false).unwrap();
-        std::fs::write(path.join("config.toml"), "").unwrap();
+        std::fs::write(RunDir::unlocked(&path).config_file(), "").unwrap();
         let pid = std::process::id().to_string();
         assert_eq!(std::fs::read_to_string(path.join(LOCK_FILE)).unwrap(), pid);
         for e in [
@@ -456,7 +593,7 @@ mod tests {
                 "{m}"
             );
         }
-        assert!(path.join("config.toml").is_file(), "a held run lost a file");
+        assert!(RunDir::is_run(&path), "a held run lost a file");
         assert!(in_use(&path));
         drop(held);
         assert!(!in_use(&path), "the lock is released with its holder");
@@ -480,8 +617,8 @@ mod tests {
         let run = RunDir::create(&tmp.path().join("run"), false).unwrap();
         let c = run.path.join("checkpoints");
         let save = |k: &str| {
-            run.save_checkpoint("best", |d| {
-                std::fs::write(d.join("trainer.json"), k).map_err(|e| TrainError::io(d, e))
+            run.save_checkpoint(Checkpoint::Best, |d| {
+                std::fs::write(d.trainer(), k).map_err(|e| TrainError::io(&d.path, e))
             })
             .unwrap()
         };

@@ -12,8 +12,8 @@ use crate::report::plot::{Curve, learning_curves};
 
 impl Trainer {
     pub(super) fn plot(&self) -> Result<(), TrainError> {
-        let rows = metrics::read_eval_rows(&self.dir.path)
-            .map_err(|e| TrainError::io(&self.dir.path.join("metrics.jsonl"), e))?;
+        let jsonl = self.dir.metrics().jsonl;
+        let rows = metrics::read_eval_rows(&jsonl).map_err(|e| TrainError::io(&jsonl, e))?;
         let curve = Curve {
             label: format!(
                 "{} {} seed {}",
@@ -25,7 +25,7 @@ impl Trainer {
                 .map(|r| (r.step as f64, r.mean, r.std))
                 .collect(),
         };
-        let path = self.dir.path.join("plots").join("learning_curve.png");
+        let path = self.dir.learning_curve();
         learning_curves(
             &path,
             &format!("{} (eval return)", self.cfg.env.task),
@@ -37,15 +37,11 @@ impl Trainer {
     pub(super) fn save_best(&self) -> Result<(), TrainError> {
         let st = &self.st;
         let info = EnvInfo::of(&self.env);
-        self.dir.save_checkpoint(Checkpoint::Best.name(), |d| {
-            self.agent.save(&d.join("agent.ckpt"))?;
+        self.dir.save_checkpoint(Checkpoint::Best, |d| {
+            self.agent.save(&d.agent())?;
             self.agent
-                .save_policy_safetensors(&d.join("policy.safetensors"), Some(&info))?;
-            let json = serde_json::to_vec_pretty(
-                &serde_json::json!({"step": st.step, "eval_mean": st.best_eval}),
-            )
-            .expect("json");
-            rundir::write_atomic(&d.join("info.json"), &json)
+                .save_policy_safetensors(&d.policy(), Some(&info))?;
+            d.write_info(st.step, st.best_eval)
         })?;
         Ok(())
     }
@@ -60,16 +56,13 @@ impl Trainer {
         let save_replay = self.cfg.save_replay;
         let info = EnvInfo::of(&self.env);
         let (agent, replay, rng) = (&self.agent, &self.replay, &self.rng);
-        let path = self.dir.save_checkpoint(Checkpoint::Latest.name(), |d| {
-            agent.save(&d.join("agent.ckpt"))?;
-            agent.save_policy_safetensors(&d.join("policy.safetensors"), Some(&info))?;
+        let path = self.dir.save_checkpoint(Checkpoint::Latest, |d| {
+            agent.save(&d.agent())?;
+            agent.save_policy_safetensors(&d.policy(), Some(&info))?;
             if save_replay {
-                replay.save_with_rng(&d.join("replay.bin"), Some(rng))?;
+                replay.save_with_rng(&d.replay(), Some(rng))?;
             }
-            rundir::write_atomic(
-                &d.join("trainer.json"),
-                &serde_json::to_vec(&st).expect("json"),
-            )
+            d.write_trainer(&st)
         })?;
         self.st.timers.io += t.elapsed().as_secs_f64();
         Ok(path)
@@ -98,9 +91,6 @@ impl Trainer {
             gl: self.env.backend().map(|b| b.name().to_string()),
             threads: self.threads_seen,
         };
-        rundir::write_atomic(
-            &self.dir.path.join("summary.json"),
-            &serde_json::to_vec_pretty(&s).expect("json"),
-        )
+        self.dir.write_summary(&s)
     }
 }

@@ -11,7 +11,8 @@ use rand::SeedableRng;
 use super::config::TrainConfig;
 use super::episode::episode_seed;
 use super::episode::{current_observation, frame_of};
-use super::rundir::{LoopState, Meta, RunDir};
+use super::rundir::{Meta, RunDir};
+use super::state::LoopState;
 use super::*;
 use crate::agent::{Agent, parse_device};
 use crate::env::Env;
@@ -185,16 +186,7 @@ impl Trainer {
                 path.display()
             ))
         })?;
-        let st: LoopState = serde_json::from_slice(
-            &std::fs::read(ck.join("trainer.json"))
-                .map_err(|e| TrainError::io(&ck.join("trainer.json"), e))?,
-        )
-        .map_err(|e| {
-            TrainError::Input(format!(
-                "corrupt checkpoint {}: trainer.json: {e}",
-                ck.display()
-            ))
-        })?;
+        let st: LoopState = ck.read_trainer()?;
         // The total the run was going to (a resume's --steps may have extended config.toml's),
         // unless this resume's --steps sets a new one.
         cfg.steps = match steps {
@@ -218,22 +210,22 @@ impl Trainer {
                 st.step
             )));
         }
-        let replay_file = ck.join("replay.bin");
+        let replay_file = ck.replay();
         if cfg.save_replay && !replay_file.is_file() {
             return Err(TrainError::Input(format!(
                 "corrupt checkpoint {}: replay.bin is missing (the run saves its replay buffer \
                  with each checkpoint)",
-                ck.display()
+                ck.path.display()
             )));
         }
         cfg.validate().map_err(|e| {
             TrainError::Input(format!(
                 "{}: {e} (edit it to resume)",
-                path.join("config.toml").display()
+                dir.config_file().display()
             ))
         })?;
         let corrupt = |what: String| {
-            TrainError::Input(format!("corrupt checkpoint {}: {what}", ck.display()))
+            TrainError::Input(format!("corrupt checkpoint {}: {what}", ck.path.display()))
         };
         let rng = if st.replay_rng.is_empty() {
             ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F5A_3B1E)
@@ -246,19 +238,13 @@ impl Trainer {
         // not load leaves the run's files as they were.
         // The weights come from agent.ckpt: a policy file beside it that cannot be read is
         // reported and passed over.
-        let desc = playback::saved_description(&ck.join("agent.ckpt"))?;
+        let desc = playback::saved_description(&ck.agent())?;
         playback::keep_trained_look(&mut cfg.env, desc.as_ref());
         let mut parts = Parts::build(&cfg, quiet, rng)?;
-        playback::check_against_saved(
-            desc.as_ref(),
-            &ck.join("policy.safetensors"),
-            path,
-            &parts.agent,
-            &parts.env,
-        )?;
+        playback::check_against_saved(desc.as_ref(), &ck.policy(), path, &parts.agent, &parts.env)?;
         parts
             .agent
-            .load(&ck.join("agent.ckpt"))
+            .load(&ck.agent())
             .map_err(|e| corrupt(e.to_string()))?;
         if replay_file.is_file() {
             let (replay, rng) =
@@ -266,7 +252,7 @@ impl Trainer {
             if replay.config() != parts.replay.config() {
                 return Err(TrainError::Input(format!(
                     "{}: the replay buffer does not match the run's config",
-                    ck.display()
+                    ck.path.display()
                 )));
             }
             parts.replay = replay;
@@ -292,7 +278,8 @@ impl Trainer {
             ),
         };
         // Everything loaded and checked: only now drop the metrics rows past the checkpoint.
-        metrics::truncate_after(&dir.path, st.step).map_err(|e| TrainError::io(&dir.path, e))?;
+        metrics::truncate_after(&dir.metrics(), st.step)
+            .map_err(|e| TrainError::io(&dir.path, e))?;
         let mut t = Self::assemble(cfg, dir, quiet, st, parts)?;
         t.obs = obs;
         if new_episode {
@@ -311,8 +298,8 @@ impl Trainer {
         parts: Parts,
     ) -> Result<Trainer, TrainError> {
         st.steps = Some(cfg.steps);
-        let metrics = MetricsWriter::open(&dir.path)
-            .map_err(|e| TrainError::io(&dir.path.join("metrics.csv"), e))?;
+        let files = dir.metrics();
+        let metrics = MetricsWriter::open(&files).map_err(|e| TrainError::io(&files.csv, e))?;
         let Parts {
             env,
             agent,
