@@ -95,12 +95,15 @@ pub struct Agent {
     encoder: Encoder,
     critic: Critic,
     actor: Mlp,
-    /// Encoder trained by the critic (shared with the actor unless `separate_encoders`).
-    enc: ParamGroup,
-    critic_g: ParamGroup,
-    /// The actor's own encoder (`separate_encoders` only).
-    actor_enc: Option<ParamGroup>,
-    actor_g: ParamGroup,
+    /// The encoder's parameters, trained by the critic (shared with the actor unless
+    /// `separate_encoders`), with their target copy and optimiser.
+    encoder_params: ParamGroup,
+    /// The critic heads' parameters.
+    critic_params: ParamGroup,
+    /// The actor's own encoder's parameters (`separate_encoders` only).
+    actor_encoder_params: Option<ParamGroup>,
+    /// The actor's parameters.
+    actor_params: ParamGroup,
     compute_kind: Kind,
     /// The actor has its own trunk and reads the (detached) conv features.
     actor_trunk: bool,
@@ -124,10 +127,14 @@ fn host_tensor_u8(data: &[u8], shape: &[i64], device: Device) -> Tensor {
 impl Agent {
     /// Parameters and buffers of all its networks (online copies).
     pub fn numel(&self) -> i64 {
-        [&self.enc, &self.critic_g, &self.actor_g]
-            .into_iter()
-            .chain(self.actor_enc.as_ref())
-            .fold(0i64, |n, g| n.saturating_add(g.online.numel()))
+        [
+            &self.encoder_params,
+            &self.critic_params,
+            &self.actor_params,
+        ]
+        .into_iter()
+        .chain(self.actor_encoder_params.as_ref())
+        .fold(0i64, |n, g| n.saturating_add(g.online.numel()))
     }
 
     /// Builds the networks (weights from `seed`), their targets and optimisers on `device`.
@@ -170,7 +177,7 @@ impl Agent {
         let wide = obs.is_pixels() && encoder.conv_dim() == feat && cfg.trunk_dim == 0;
         let critic = Critic::build(cfg, feat, a, wide, &mut bc, ck);
 
-        let mut b_actor_enc = cfg.separate_encoders.then(|| {
+        let mut b_actor_encoder = cfg.separate_encoders.then(|| {
             let mut b = Builder::default();
             let _ = Encoder::build(cfg, &obs, &mut b, ck);
             b
@@ -188,21 +195,21 @@ impl Agent {
         };
         let numel = [&be, &bc, &ba]
             .into_iter()
-            .chain(b_actor_enc.as_ref())
+            .chain(b_actor_encoder.as_ref())
             .fold(0i64, |n, b| n.saturating_add(b.numel()));
         check_memory(numel, device, crate::hw::mem_available())?;
 
-        let enc = ParamGroup::new(be.build(&mut rng, device), cfg.critic_lr, cfg, 0.0);
-        let critic_g = ParamGroup::new(
+        let encoder_params = ParamGroup::new(be.build(&mut rng, device), cfg.critic_lr, cfg, 0.0);
+        let critic_params = ParamGroup::new(
             bc.build(&mut rng, device),
             cfg.critic_lr,
             cfg,
             cfg.critic_weight_decay,
         );
-        let actor_enc = b_actor_enc
+        let actor_encoder_params = b_actor_encoder
             .take()
             .map(|b| ParamGroup::new(b.build(&mut rng, device), cfg.actor_lr, cfg, 0.0));
-        let actor_g = ParamGroup::new(ba.build(&mut rng, device), cfg.actor_lr, cfg, 0.0);
+        let actor_params = ParamGroup::new(ba.build(&mut rng, device), cfg.actor_lr, cfg, 0.0);
 
         Ok(Agent {
             cfg: cfg.clone(),
@@ -212,10 +219,10 @@ impl Agent {
             encoder,
             critic,
             actor,
-            enc,
-            critic_g,
-            actor_enc,
-            actor_g,
+            encoder_params,
+            critic_params,
+            actor_encoder_params,
+            actor_params,
             compute_kind: ck,
             actor_trunk,
             rng,
@@ -256,11 +263,14 @@ impl Agent {
 
     /// The parameter groups as `(name, group)`: `encoder`, `critic`, [`actor_encoder`], `actor`.
     pub fn groups(&self) -> Vec<(&'static str, &ParamGroup)> {
-        let mut v = vec![("encoder", &self.enc), ("critic", &self.critic_g)];
-        if let Some(g) = &self.actor_enc {
+        let mut v = vec![
+            ("encoder", &self.encoder_params),
+            ("critic", &self.critic_params),
+        ];
+        if let Some(g) = &self.actor_encoder_params {
             v.push(("actor_encoder", g));
         }
-        v.push(("actor", &self.actor_g));
+        v.push(("actor", &self.actor_params));
         v
     }
 
@@ -275,7 +285,7 @@ impl Agent {
         let trunk = self.encoder.conv_reading_weight();
         if let Some(i) = trunk {
             v.push(("encoder", i));
-            if self.actor_enc.is_some() {
+            if self.actor_encoder_params.is_some() {
                 // The actor's own encoder has the same structure, hence the same indices.
                 v.push(("actor_encoder", i));
             }
@@ -292,11 +302,14 @@ impl Agent {
     }
 
     pub(super) fn groups_mut(&mut self) -> Vec<(&'static str, &mut ParamGroup)> {
-        let mut v = vec![("encoder", &mut self.enc), ("critic", &mut self.critic_g)];
-        if let Some(g) = &mut self.actor_enc {
+        let mut v = vec![
+            ("encoder", &mut self.encoder_params),
+            ("critic", &mut self.critic_params),
+        ];
+        if let Some(g) = &mut self.actor_encoder_params {
             v.push(("actor_encoder", g));
         }
-        v.push(("actor", &mut self.actor_g));
+        v.push(("actor", &mut self.actor_params));
         v
     }
 
@@ -427,10 +440,13 @@ impl Agent {
     /// graph (acting, diagnostics).
     pub(super) fn policy_pre_tanh(&self, x: &Tensor) -> Tensor {
         tch::no_grad(|| {
-            let enc = self.actor_enc.as_ref().unwrap_or(&self.enc);
+            let enc = self
+                .actor_encoder_params
+                .as_ref()
+                .unwrap_or(&self.encoder_params);
             let f = self.actor_input(self.encoder.forward_both(&enc.online, x, false));
             self.actor
-                .forward_pre(&self.actor_g.online, &f, None, false)
+                .forward_pre(&self.actor_params.online, &f, None, false)
         })
     }
 
@@ -450,8 +466,8 @@ impl Agent {
             .view([n as i64, self.action_dim as i64])
             .to_device(self.device);
         let q = tch::no_grad(|| {
-            let f = self.encoder.forward(&self.enc.online, &x, false);
-            self.critic.q1(&self.critic_g.online, &f, &a, false)
+            let f = self.encoder.forward(&self.encoder_params.online, &x, false);
+            self.critic.q1(&self.critic_params.online, &f, &a, false)
         });
         Ok(Vec::try_from(q.to_device(Device::Cpu).view([-1]))?)
     }
@@ -462,7 +478,7 @@ impl Agent {
     pub fn features(&self, obs: ObsRef) -> Result<Vec<f32>, AgentError> {
         let n = self.obs_count(obs, "features")?;
         let x = self.obs_tensor(obs, n)?;
-        let f = tch::no_grad(|| self.encoder.forward(&self.enc.online, &x, false));
+        let f = tch::no_grad(|| self.encoder.forward(&self.encoder_params.online, &x, false));
         Ok(Vec::try_from(
             f.to_kind(Kind::Float).to_device(Device::Cpu).view([-1]),
         )?)
@@ -491,13 +507,18 @@ impl Agent {
         let a = Tensor::from_slice(action)
             .view([n as i64, self.action_dim as i64])
             .to_device(self.device);
-        let q = tch::no_grad(|| self.critic.q1(&self.critic_g.online, &f, &a, false));
+        let q = tch::no_grad(|| self.critic.q1(&self.critic_params.online, &f, &a, false));
         Ok(Vec::try_from(q.to_device(Device::Cpu).view([-1]))?)
     }
 
     /// The groups [`Agent::act`] reads: the encoder the actor uses, and the actor.
     fn policy_groups(&self) -> [&ParamGroup; 2] {
-        [self.actor_enc.as_ref().unwrap_or(&self.enc), &self.actor_g]
+        [
+            self.actor_encoder_params
+                .as_ref()
+                .unwrap_or(&self.encoder_params),
+            &self.actor_params,
+        ]
     }
 
     /// A CPU copy of the weights [`Agent::act`] reads (the actor's encoder and the actor,
@@ -570,169 +591,4 @@ impl Agent {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn parse_device_accepts_cpu_auto_and_rejects_garbage() {
-        tch::set_num_threads(1);
-        assert_eq!(parse_device("cpu").unwrap(), Device::Cpu);
-        assert_eq!(parse_device(" CPU ").unwrap(), Device::Cpu);
-        let auto = parse_device("auto").unwrap();
-        assert_eq!(auto == Device::Cpu, !tch::Cuda::is_available());
-        assert!(matches!(parse_device("tpu"), Err(AgentError::Device(_))));
-        assert!(matches!(parse_device("cuda:x"), Err(AgentError::Device(_))));
-        if !tch::Cuda::is_available() {
-            let e = parse_device("cuda").unwrap_err().to_string();
-            assert!(e.contains("cuda:0 requested"), "{e}");
-        }
-        // Names read without asking the machine (a config for a GPU node, checked elsewhere).
-        assert_eq!(device_name(" Auto").unwrap(), DeviceName::Auto);
-        assert_eq!(device_name("gpu").unwrap(), DeviceName::Cuda(0));
-        assert_eq!(device_name("cuda:7").unwrap(), DeviceName::Cuda(7));
-        assert!(device_name("cuda:-1").is_err() && device_name("tpu").is_err());
-    }
-
-    /// Networks too large for the memory are refused by their size, before allocation; an
-    /// unknown amount of memory is not checked. Off the CPU, the host memory checked is that
-    /// of the initial values alone.
-    #[test]
-    fn networks_larger_than_the_memory_are_refused() {
-        let e = check_memory(1_000_000, Device::Cpu, Some(23_999_999))
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("1000000 parameters, about 0.02 GB"), "{e}");
-        check_memory(1_000_000, Device::Cpu, Some(24_000_000)).unwrap();
-        check_memory(1_000_000, Device::Cuda(0), Some(8_000_000)).unwrap();
-        let e = check_memory(1_000_000, Device::Cuda(0), Some(7_999_999))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("about 0.01 GB of memory to make their initial values in"),
-            "{e}"
-        );
-        check_memory(i64::MAX, Device::Cpu, None).unwrap();
-        assert!(check_memory(i64::MAX, Device::Cpu, Some(u64::MAX - 1)).is_err());
-        // Through Agent::new, where this machine says how much memory it has and that is less
-        // than the 2.9 TB these networks would take.
-        let cfg = AgentConfig {
-            hidden: vec![200_000, 200_000],
-            ..AgentConfig::preset(Preset::Default, false)
-        };
-        if crate::hw::mem_available().is_some_and(|a| a < 2_000_000_000_000) {
-            let obs = ObsSpec::State { dim: 5 };
-            let e = Agent::new(&cfg, obs, 1, Device::Cpu, 0)
-                .err()
-                .unwrap()
-                .to_string();
-            assert!(
-                e.contains("more than the") && e.contains("agent.hidden"),
-                "{e}"
-            );
-        }
-    }
-
-    #[test]
-    fn emulated_bf16_warns_only_for_pixel_bf16_on_a_cpu_without_bf16_units() {
-        use config::emulated_bf16_warning as warn;
-        let (bf, f) = (Kind::BFloat16, Kind::Float);
-        let w = warn(bf, Device::Cpu, true, false).expect("pixel bf16 on a plain CPU");
-        assert!(w.contains("avx512_bf16") && w.contains("fp32"), "{w}");
-        // Any one condition missing: no warning.
-        assert_eq!(warn(bf, Device::Cpu, true, true), None);
-        assert_eq!(warn(f, Device::Cpu, true, false), None);
-        assert_eq!(warn(bf, Device::Cpu, false, false), None);
-        assert_eq!(warn(bf, Device::Cuda(0), true, false), None);
-    }
-
-    #[test]
-    fn precision_resolves() {
-        use crate::hw::{cpu_has_fast_bf16, cuda_compute_capability};
-        use config::compute_kind;
-        assert_eq!(compute_kind(Precision::Fp32, Device::Cpu), Kind::Float);
-        assert_eq!(compute_kind(Precision::Bf16, Device::Cpu), Kind::BFloat16);
-        let auto = compute_kind(Precision::Auto, Device::Cpu);
-        assert_eq!(auto == Kind::BFloat16, cpu_has_fast_bf16());
-        // CUDA: bf16 from compute capability 8.0 (asked of the driver), fp32 before it or
-        // where the driver cannot say (no driver here, or no such device).
-        let cap = cuda_compute_capability(0);
-        if tch::Cuda::is_available() {
-            let (major, minor) =
-                cap.expect("libtorch sees a GPU but the driver gave no capability");
-            assert!(
-                (3..100).contains(&major) && (0..10).contains(&minor),
-                "{major}.{minor}"
-            );
-        }
-        assert_eq!(
-            compute_kind(Precision::Auto, Device::Cuda(0)) == Kind::BFloat16,
-            cap.is_some_and(|(major, _)| major >= 8)
-        );
-        assert_eq!(cuda_compute_capability(4096), None);
-        assert_eq!(
-            compute_kind(Precision::Auto, Device::Cuda(4096)),
-            Kind::Float
-        );
-        assert_eq!(
-            compute_kind(Precision::Bf16, Device::Cuda(4096)),
-            Kind::BFloat16
-        );
-        let c: AgentConfig = toml::from_str("precision = \"bf16\"").unwrap();
-        assert_eq!(c.precision, Precision::Bf16);
-        assert!(toml::from_str::<AgentConfig>("precision = \"fp16\"").is_err());
-    }
-
-    #[test]
-    fn presets_exist_serialise_and_reject_unknown_keys() {
-        for preset in Preset::ALL {
-            for pixels in [true, false] {
-                let c = AgentConfig::preset(preset, pixels);
-                c.validate().unwrap();
-                let text = toml::to_string(&c).unwrap();
-                let back: AgentConfig = toml::from_str(&text).unwrap();
-                assert_eq!(back, c);
-            }
-        }
-        assert_eq!("paper".parse::<Preset>(), Ok(Preset::Paper));
-        let e = "nope".parse::<Preset>().unwrap_err();
-        assert_eq!(e, "unknown preset 'nope'; known presets: default, paper");
-        let paper = AgentConfig::preset(Preset::Paper, true);
-        assert_eq!(
-            (paper.actor_lr, paper.critic_lr, paper.tau),
-            (1e-4, 1e-3, 1e-3)
-        );
-        assert_eq!(
-            (paper.batch_size, paper.reward_scale, paper.final_layer_init),
-            (16, 0.1, 3e-4)
-        );
-        let s = AgentConfig::preset(Preset::Paper, false);
-        assert_eq!(
-            (s.batch_size, s.reward_scale, s.hidden.clone()),
-            (64, 1.0, vec![400, 300])
-        );
-        assert!(toml::from_str::<AgentConfig>("tua = 0.1").is_err());
-        // Partial tables fill the rest from Default; overrides layer on a preset.
-        let partial: AgentConfig = toml::from_str("tau = 0.05").unwrap();
-        assert_eq!(partial.tau, 0.05);
-        // ...except the pre-tanh penalty, which is off when missing (older run directories).
-        assert_eq!(partial.actor_pre_tanh_l2, 0.0);
-        assert_eq!(AgentConfig::default().actor_pre_tanh_l2, 1e-3);
-        // ...and the critic's LayerNorm, the same way.
-        assert!(!partial.critic_layer_norm);
-        assert!(AgentConfig::default().critic_layer_norm);
-        let o = paper
-            .with_overrides(&serde_json::json!({"n_step": 3, "augment": true}))
-            .unwrap();
-        assert_eq!((o.n_step, o.augment, o.tau), (3, true, 1e-3));
-        assert!(
-            paper
-                .with_overrides(&serde_json::json!({"bogus": 1}))
-                .is_err()
-        );
-        assert!(
-            paper
-                .with_overrides(&serde_json::json!({"tau": "x"}))
-                .is_err()
-        );
-    }
-}
+mod tests;

@@ -257,9 +257,12 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
 /// Writes the policy's tensors and its description to `path` (atomically: a temporary file in
 /// the same directory, then a rename).
 pub fn save(agent: &Agent, path: &Path, env: Option<&EnvInfo>) -> Result<(), AgentError> {
-    let enc = agent.actor_enc.as_ref().unwrap_or(&agent.enc);
+    let enc = agent
+        .actor_encoder_params
+        .as_ref()
+        .unwrap_or(&agent.encoder_params);
     let mut tensors = enc.online.named_tensors("encoder.");
-    tensors.extend(agent.actor_g.online.named_tensors("actor."));
+    tensors.extend(agent.actor_params.online.named_tensors("actor."));
     let mut bytes: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(tensors.len());
     for (name, t) in tensors {
         let t = t.to_kind(Kind::Float).contiguous();
@@ -316,8 +319,14 @@ pub fn load_weights(agent: &mut Agent, path: &Path) -> Result<(), AgentError> {
     let map: HashMap<String, Tensor> = list.into_iter().collect();
     let mut pending = Vec::new();
     {
-        let enc = agent.actor_enc.as_ref().unwrap_or(&agent.enc);
-        for (prefix, set) in [("encoder.", &enc.online), ("actor.", &agent.actor_g.online)] {
+        let enc = agent
+            .actor_encoder_params
+            .as_ref()
+            .unwrap_or(&agent.encoder_params);
+        for (prefix, set) in [
+            ("encoder.", &enc.online),
+            ("actor.", &agent.actor_params.online),
+        ] {
             let entries = set.entries.iter().zip(&set.views);
             let bufs = set.buf_entries.iter().zip(&set.buf_views);
             for (e, view) in entries.chain(bufs) {

@@ -212,18 +212,20 @@ impl Agent {
     /// with several shifted copies of `s'` (`augment_k`), the mean over them of the second term.
     pub(super) fn target_of(&self, p: &Prepared) -> Tensor {
         tch::no_grad(|| {
-            let (nconv, nf) = self
-                .encoder
-                .forward_both(&self.enc.target, &p.next_obs, false);
-            let nfa = match &self.actor_enc {
+            let (nconv, nf) =
+                self.encoder
+                    .forward_both(&self.encoder_params.target, &p.next_obs, false);
+            let nfa = match &self.actor_encoder_params {
                 Some(g) => self.encoder.forward(&g.target, &p.next_obs, false),
                 None => self.actor_input((nconv, nf.shallow_clone())),
             };
-            let mut na = self.actor.forward(&self.actor_g.target, &nfa, None, false);
+            let mut na = self
+                .actor
+                .forward(&self.actor_params.target, &nfa, None, false);
             if let Some(t) = &p.target_noise {
                 na = (na + t).clamp(-1.0, 1.0);
             }
-            let qs = self.critic.all(&self.critic_g.target, &nf, &na, false);
+            let qs = self.critic.all(&self.critic_params.target, &nf, &na, false);
             let mut tq = qs
                 .iter()
                 .skip(1)
@@ -305,7 +307,9 @@ impl Agent {
     /// The critic's gradient step (critic and its encoder) on the TD target of `p`.
     pub(super) fn critic_step(&mut self, p: &Prepared) -> CriticStep {
         let mut y = self.target_of(p);
-        let (conv, f) = self.encoder.forward_both(&self.enc.online, &p.obs, true);
+        let (conv, f) = self
+            .encoder
+            .forward_both(&self.encoder_params.online, &p.obs, true);
         // Several shifted copies of the observations (`augment_m`): each copy regresses on the
         // same target with the same action.
         let copies = p.obs.size()[0] / p.n;
@@ -315,17 +319,22 @@ impl Agent {
         } else {
             p.action.shallow_clone()
         };
-        let qs = self.critic.all(&self.critic_g.online, &f, &action, true);
+        let qs = self
+            .critic
+            .all(&self.critic_params.online, &f, &action, true);
         let mut loss = qs[0].mse_loss(&y, tch::Reduction::Mean);
         for q in &qs[1..] {
             loss += q.mse_loss(&y, tch::Reduction::Mean);
         }
         let q_mean = qs[0].detach().mean(Kind::Float);
-        let mut g =
-            ParamSet::flat_grad_of(&loss, &[&self.enc.online, &self.critic_g.online]).into_iter();
+        let mut g = ParamSet::flat_grad_of(
+            &loss,
+            &[&self.encoder_params.online, &self.critic_params.online],
+        )
+        .into_iter();
         let (ge, gc) = (g.next().flatten(), g.next().flatten());
-        self.enc.step(ge);
-        self.critic_g.step(gc);
+        self.encoder_params.step(ge);
+        self.critic_params.step(gc);
         // The actor reads the first copy.
         let (conv, f) = if copies > 1 {
             (conv.narrow(0, 0, p.n), f.narrow(0, 0, p.n))
@@ -352,17 +361,20 @@ impl Agent {
         let obs = p.obs.narrow(0, 0, p.n);
         let (conv, fd) = match features {
             Some(f) => f,
-            None => tch::no_grad(|| self.encoder.forward_both(&self.enc.online, &obs, true)),
+            None => tch::no_grad(|| {
+                self.encoder
+                    .forward_both(&self.encoder_params.online, &obs, true)
+            }),
         };
-        let fa = match &self.actor_enc {
+        let fa = match &self.actor_encoder_params {
             Some(g) => self.encoder.forward(&g.online, &obs, true),
             None => self.actor_input((conv, fd.shallow_clone())),
         };
         let pre = self
             .actor
-            .forward_pre(&self.actor_g.online, &fa, None, true);
+            .forward_pre(&self.actor_params.online, &fa, None, true);
         let mu = pre.tanh();
-        let q = self.critic.q1(&self.critic_g.online, &fd, &mu, true);
+        let q = self.critic.q1(&self.critic_params.online, &fd, &mu, true);
         let mut loss = -q.mean(Kind::Float);
         if self.cfg.actor_pre_tanh_l2 > 0.0 {
             // Keeps the tanh out of deep saturation, where dQ/da * (1 - mu^2) vanishes but
@@ -370,19 +382,19 @@ impl Agent {
             // regulariser on the pre-tanh mean).
             loss += pre.square().mean(Kind::Float) * self.cfg.actor_pre_tanh_l2;
         }
-        match &mut self.actor_enc {
+        match &mut self.actor_encoder_params {
             Some(ae) => {
-                let mut g =
-                    ParamSet::flat_grad_of(&loss, &[&ae.online, &self.actor_g.online]).into_iter();
+                let mut g = ParamSet::flat_grad_of(&loss, &[&ae.online, &self.actor_params.online])
+                    .into_iter();
                 let (g1, g2) = (g.next().flatten(), g.next().flatten());
                 ae.step(g1);
-                self.actor_g.step(g2);
+                self.actor_params.step(g2);
             }
             None => {
-                let g = ParamSet::flat_grad_of(&loss, &[&self.actor_g.online])
+                let g = ParamSet::flat_grad_of(&loss, &[&self.actor_params.online])
                     .pop()
                     .flatten();
-                self.actor_g.step(g);
+                self.actor_params.step(g);
             }
         }
         loss.detach()
