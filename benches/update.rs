@@ -173,6 +173,10 @@ fn updates(c: &mut Criterion) {
     let mut no_ln = dp.clone();
     no_ln.critic_layer_norm = false;
     bench_update(c, "default_pixel_no_critic_ln", &no_ln, PIXELS, 256);
+    // The default with strides 2, 2, 1: a quarter of the conv features (13x13 against 27x27).
+    let mut s221 = dp.clone();
+    s221.conv_strides = vec![2, 2, 1];
+    bench_update(c, "default_pixel_s221", &s221, PIXELS, 256);
     let ds = AgentConfig::preset(Preset::Default, false);
     bench_update(c, "default_state", &ds, STATE, 64);
 }
