@@ -8,7 +8,9 @@ use crate::agent::{AgentError, Precision, Preset};
 use crate::compare::{self, CompareError, Comparison};
 use crate::env::{EnvError, ObsMode};
 use crate::render::{GlChoice, RenderError};
-use crate::train::rundir::{Checkpoint, RunDir};
+use crate::train::rundir::{
+    CONFIG_FILE, Checkpoint, LEARNING_CURVE, METRICS_CSV, PLOTS_DIR, RunDir, VIDEOS_DIR,
+};
 use crate::train::{Outcome, RunOptions, TrainConfig, TrainError, Trainer, playback};
 
 /// A command's failure: bad input (exit code 2) or a runtime failure (exit code 1).
@@ -245,7 +247,7 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
         if !given.is_empty() {
             return Err(CliError::Input(format!(
                 "{} do not apply with --resume: a resumed run continues in its own directory with \
-                 the settings in its config.toml (--steps may extend it)",
+                 the settings in its {CONFIG_FILE} (--steps may extend it)",
                 given.join(", ")
             )));
         }
@@ -305,7 +307,8 @@ pub fn train(a: TrainArgs) -> Result<(), CliError> {
         Outcome::Finished => {
             let st = trainer.state();
             println!(
-                "done: {} env steps, final eval return {}, best {}; run directory {} (videos/, plots/learning_curve.png, metrics.csv)",
+                "done: {} env steps, final eval return {}, best {}; run directory {} ({VIDEOS_DIR}/, \
+                 {PLOTS_DIR}/{LEARNING_CURVE}, {METRICS_CSV})",
                 st.step,
                 st.last_eval
                     .map(|v| format!("{v:.1}"))

@@ -10,7 +10,9 @@ use crate::env::{Env, EnvConfig, ObsMode};
 use crate::render::{GlChoice, RenderLook};
 use crate::report::EvalRow;
 use crate::report::video::Video;
-use crate::train::rundir::{Checkpoint, CheckpointDir, POLICY_FILE, RunDir};
+use crate::train::rundir::{
+    AGENT_FILE, CHECKPOINTS_DIR, CONFIG_FILE, Checkpoint, CheckpointDir, POLICY_FILE, RunDir,
+};
 use crate::train::{
     MAX_EPISODES, TrainConfig, TrainError, eval_seeds, held_out_seeds, run_episodes, stats_row,
 };
@@ -23,7 +25,7 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
     if arg.is_dir() {
         if !RunDir::is_run(arg) {
             return Err(input(format!(
-                "{} is not a run directory (no config.toml)",
+                "{} is not a run directory (no {CONFIG_FILE})",
                 arg.display()
             )));
         }
@@ -44,8 +46,8 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
     if arg.is_file() {
         if CheckpointDir::of_file(arg).is_none() {
             return Err(input(format!(
-                "{} is neither a run directory nor a checkpoint (RUN/checkpoints/NAME/agent.ckpt \
-                 or policy.safetensors)",
+                "{} is neither a run directory nor a checkpoint \
+                 (RUN/{CHECKPOINTS_DIR}/NAME/{AGENT_FILE} or {POLICY_FILE})",
                 arg.display()
             )));
         }
@@ -55,7 +57,8 @@ pub fn locate_checkpoint(arg: &Path, which: Checkpoint) -> Result<(PathBuf, Path
             .filter(|r| RunDir::is_run(r))
             .ok_or_else(|| {
                 input(format!(
-                    "{} is not inside a run directory (RUN/checkpoints/NAME/agent.ckpt or policy.safetensors)",
+                    "{} is not inside a run directory (RUN/{CHECKPOINTS_DIR}/NAME/{AGENT_FILE} or \
+                     {POLICY_FILE})",
                     arg.display()
                 ))
             })?;
@@ -81,7 +84,7 @@ pub fn saved_description(ck: &Path) -> Result<Option<serde_json::Value>, TrainEr
     match policy_file::read_metadata(&file) {
         Ok(d) => Ok(d),
         Err(e) if !is_policy => {
-            eprintln!("warning: {e}; the run's config.toml is not checked against it");
+            eprintln!("warning: {e}; the run's {CONFIG_FILE} is not checked against it");
             Ok(None)
         }
         Err(e) => Err(TrainError::Input(format!(
@@ -134,7 +137,7 @@ pub fn check_against_saved(
         .take(6)
         .map(|(k, a, b)| {
             format!(
-                "{k} is {} in the saved policy, {} in config.toml",
+                "{k} is {} in the saved policy, {} in {CONFIG_FILE}",
                 short(a),
                 short(b)
             )
@@ -142,7 +145,7 @@ pub fn check_against_saved(
         .collect();
     let more = diff.len().saturating_sub(shown.len());
     Err(TrainError::Input(format!(
-        "{} does not match the policy saved with {}: {}{} (restore config.toml to the run's \
+        "{} does not match the policy saved with {}: {}{} (restore {CONFIG_FILE} to the run's \
          settings)",
         RunDir::unlocked(run).config_file().display(),
         ck.display(),
@@ -254,7 +257,7 @@ pub fn evaluate(
             frames,
             cfg.video_size,
             crate::hw::mem_available(),
-            "video_size in the run's config.toml",
+            &format!("video_size in the run's {CONFIG_FILE}"),
         )
         .map_err(TrainError::Input)?;
     }

@@ -54,33 +54,33 @@ pub struct RunDir {
 pub const LOCK_FILE: &str = ".lock";
 
 /// The run's settings, every value resolved, with its `[meta]`.
-const CONFIG_FILE: &str = "config.toml";
+pub const CONFIG_FILE: &str = "config.toml";
 /// The end-of-run summary ([`crate::train::RunSummary`]), written when a run finishes.
-const SUMMARY_FILE: &str = "summary.json";
+pub const SUMMARY_FILE: &str = "summary.json";
 /// A row per training episode and per evaluation, as CSV.
-const METRICS_CSV: &str = "metrics.csv";
+pub const METRICS_CSV: &str = "metrics.csv";
 /// The same rows as JSON lines.
-const METRICS_JSONL: &str = "metrics.jsonl";
+pub const METRICS_JSONL: &str = "metrics.jsonl";
 /// TensorBoard's event files.
-const TENSORBOARD_DIR: &str = "tb";
+pub const TENSORBOARD_DIR: &str = "tb";
 /// Rollout videos.
-const VIDEOS_DIR: &str = "videos";
+pub const VIDEOS_DIR: &str = "videos";
 /// Plots.
-const PLOTS_DIR: &str = "plots";
+pub const PLOTS_DIR: &str = "plots";
 /// The learning curve under [`PLOTS_DIR`].
-const LEARNING_CURVE: &str = "learning_curve.png";
+pub const LEARNING_CURVE: &str = "learning_curve.png";
 /// The checkpoints, a directory each.
-const CHECKPOINTS_DIR: &str = "checkpoints";
+pub const CHECKPOINTS_DIR: &str = "checkpoints";
 /// A checkpoint's whole agent: networks, optimisers, noise.
 pub const AGENT_FILE: &str = "agent.ckpt";
 /// A checkpoint's policy file: the acting weights and the policy's description.
 pub const POLICY_FILE: &str = "policy.safetensors";
 /// A latest checkpoint's replay buffer.
-const REPLAY_FILE: &str = "replay.bin";
+pub const REPLAY_FILE: &str = "replay.bin";
 /// A latest checkpoint's loop state ([`LoopState`]).
-const TRAINER_FILE: &str = "trainer.json";
+pub const TRAINER_FILE: &str = "trainer.json";
 /// A best checkpoint's step and evaluation.
-const INFO_FILE: &str = "info.json";
+pub const INFO_FILE: &str = "info.json";
 
 /// The files of one checkpoint directory (`checkpoints/best`, `checkpoints/latest`, or the
 /// temporary directory a checkpoint is written into).

@@ -11,7 +11,7 @@ use rand::SeedableRng;
 use super::config::TrainConfig;
 use super::episode::episode_seed;
 use super::episode::{current_observation, frame_of};
-use super::rundir::{Meta, RunDir};
+use super::rundir::{CHECKPOINTS_DIR, Meta, REPLAY_FILE, RunDir, TRAINER_FILE};
 use super::state::LoopState;
 use super::*;
 use crate::agent::{Agent, parse_device};
@@ -180,8 +180,8 @@ impl Trainer {
         let configured = cfg.steps;
         let ck = dir.latest().ok_or_else(|| {
             TrainError::Input(format!(
-                "{} has no checkpoint to resume from (checkpoints/latest is missing or holds no \
-                 trainer.json; a run stopped before its first checkpoint starts again with \
+                "{} has no checkpoint to resume from ({CHECKPOINTS_DIR}/latest is missing or holds \
+                 no {TRAINER_FILE}; a run stopped before its first checkpoint starts again with \
                  --force)",
                 path.display()
             ))
@@ -213,7 +213,7 @@ impl Trainer {
         let replay_file = ck.replay();
         if cfg.save_replay && !replay_file.is_file() {
             return Err(TrainError::Input(format!(
-                "corrupt checkpoint {}: replay.bin is missing (the run saves its replay buffer \
+                "corrupt checkpoint {}: {REPLAY_FILE} is missing (the run saves its replay buffer \
                  with each checkpoint)",
                 ck.path.display()
             )));
@@ -231,7 +231,9 @@ impl Trainer {
             ReplayRng::seed_from_u64(cfg.seed ^ 0x5EED_0F5A_3B1E)
         } else {
             hex_rng(&st.replay_rng).ok_or_else(|| {
-                corrupt("trainer.json: replay_rng is not a replay RNG state".into())
+                corrupt(format!(
+                    "{TRAINER_FILE}: replay_rng is not a replay RNG state"
+                ))
             })?
         };
         // Load and check everything before the directory is written to: a checkpoint that does
@@ -269,7 +271,7 @@ impl Trainer {
                 parts
                     .env
                     .restore(&snap)
-                    .map_err(|e| corrupt(format!("trainer.json: env: {e}")))?;
+                    .map_err(|e| corrupt(format!("{TRAINER_FILE}: env: {e}")))?;
                 (current_observation(&parts.env, cfg.env.obs), false)
             }
             _ => (
