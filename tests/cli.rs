@@ -1,14 +1,14 @@
 //! The binary as a user runs it: smoke runs (pixels on EGL and OSMesa, state), resume,
 //! SIGINT, and every bad input with its message and exit code.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Output, Stdio};
 use std::time::{Duration, Instant};
 
 use ddpg_pixels::train::rundir::read_config_file;
 
 mod common;
-use common::{bin, run, text};
+use common::{TINY_PIXELS, bin, run, text};
 
 fn assert_exit(o: &Output, code: i32, needle: &[&str]) {
     let t = text(o);
@@ -19,19 +19,33 @@ fn assert_exit(o: &Output, code: i32, needle: &[&str]) {
     assert!(!t.contains("panicked"), "panic in:\n{t}");
 }
 
-/// A tiny pixel agent and image for the tests of pixel plumbing (run directory, resume, old
-/// configs, the actor thread, precision): 32x32 frames, 8 conv filters, 32-32 heads, batches of
-/// 16. The full-size pixel smoke run is `smoke_pixels_egl_then_resume`.
-const TINY_PIXELS: [&str; 8] = [
-    "--set",
-    "env.image_size=32",
-    "--set",
-    "agent.conv_filters=8",
-    "--set",
-    "agent.hidden=[32, 32]",
-    "--set",
-    "agent.batch_size=16",
-];
+/// A copy in `dir` of one finished 1000-env-step smoke run from state ([`state_run_1000`]
+/// without extra flags), trained once per test process: the tests that need such a run take
+/// their own copy, which they may change.
+fn copy_of_state_run_1000(dir: &Path) {
+    static RUN: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    let src = RUN.get_or_init(|| {
+        let p = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cli_state_run_1000");
+        let _ = std::fs::remove_dir_all(&p);
+        state_run_1000(&p, &[]);
+        p
+    });
+    copy_dir(src, dir);
+}
+
+/// Copies directory `from` to `to` (made here), with everything in it.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dst = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &dst);
+        } else {
+            std::fs::copy(e.path(), dst).unwrap();
+        }
+    }
+}
 
 /// A finished 1000-env-step smoke run from state in `dir` (one evaluation, at 1000), with
 /// `extra` flags.
@@ -912,7 +926,7 @@ fn run_dirs_are_not_overwritten_and_bad_checkpoints_are_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    state_run_1000(&dir, &[]);
+    copy_of_state_run_1000(&dir);
     let before = std::fs::read(dir.join("checkpoints/latest/agent.ckpt")).unwrap();
     // the same --out again: refused, nothing touched
     let o = run(&[
@@ -1084,7 +1098,7 @@ fn resumes_that_cannot_go_on_leave_the_run_as_it_was() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    state_run_1000(&dir, &[]);
+    copy_of_state_run_1000(&dir);
     let before = tree(&dir);
     let o = run(&["train", "--resume", d]);
     assert_exit(&o, 0, &["is complete at 1000 env steps; nothing to resume"]);
@@ -1196,7 +1210,7 @@ fn a_config_edited_away_from_its_saved_policy_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
     let d = dir.to_str().unwrap();
-    state_run_1000(&dir, &[]);
+    copy_of_state_run_1000(&dir);
     let p = dir.join("config.toml");
     let original = std::fs::read_to_string(&p).unwrap();
     assert!(original.contains("action_repeat = 2\n"), "{original}");
@@ -1336,7 +1350,7 @@ fn record_and_tasks_and_doctor() {
     // A policy's videos are named by its run, checkpoint and seed, so that recordings of
     // other policies or seeds stand beside each other.
     let run_dir = tmp.path().join("trained");
-    state_run_1000(&run_dir, &[]);
+    copy_of_state_run_1000(&run_dir);
     for (ck, seed) in [("best", "3"), ("latest", "4")] {
         let policy = run_dir.join("checkpoints").join(ck).join("agent.ckpt");
         let o = run(&[
@@ -1513,6 +1527,22 @@ fn metrics_without_wall_clock(dir: &Path) -> Vec<String> {
         .collect()
 }
 
+/// Runs `a` and `b` are the same run: the same metrics.csv (wall-clock aside; more than the
+/// header and a few rows) and the same `files` of their latest checkpoints, byte for byte.
+/// `context` ends each failure's message.
+fn assert_same_run(a: &Path, b: &Path, files: &[&str], context: &str) {
+    let (ma, mb) = (metrics_without_wall_clock(a), metrics_without_wall_clock(b));
+    assert!(ma.len() > 4, "{ma:?}");
+    for (i, (x, y)) in ma.iter().zip(&mb).enumerate() {
+        assert_eq!(x, y, "metrics.csv line {i} differs{context}");
+    }
+    assert_eq!(ma.len(), mb.len(), "metrics.csv lengths differ{context}");
+    for f in files {
+        let read = |d: &Path| std::fs::read(d.join("checkpoints/latest").join(f)).unwrap();
+        assert!(read(a) == read(b), "the final {f} differs{context}");
+    }
+}
+
 /// A run stopped at 1500 env steps and resumed to 3000 is the same run as one that went to
 /// 3000 in one go: the same metrics (wall-clock aside) and the same final agent checkpoint,
 /// byte for byte. The stop falls inside an episode, whose losses span it.
@@ -1536,6 +1566,11 @@ fn resume_continues_bit_for_bit() {
         "threads=1",
         "--set",
         "agent.warmup_steps=500",
+        // A small agent: what is checked is the resume, not the network.
+        "--set",
+        "agent.hidden=[64, 64]",
+        "--set",
+        "agent.batch_size=32",
     ];
     let train = |dir: &Path, steps: &str| {
         let mut args = vec!["train", "cartpole_swingup", "--steps", steps, "--out"];
@@ -1559,17 +1594,7 @@ fn resume_continues_bit_for_bit() {
         0,
         &["from env step 1500 of 3000", "done: 3000 env steps"],
     );
-    let (ma, mb) = (
-        metrics_without_wall_clock(&a),
-        metrics_without_wall_clock(&b),
-    );
-    assert!(ma.len() > 4, "{ma:?}");
-    for (i, (x, y)) in ma.iter().zip(&mb).enumerate() {
-        assert_eq!(x, y, "metrics.csv line {i} differs");
-    }
-    assert_eq!(ma.len(), mb.len());
-    let ck = |d: &Path| std::fs::read(d.join("checkpoints/latest/agent.ckpt")).unwrap();
-    assert!(ck(&a) == ck(&b), "the final agent checkpoints differ");
+    assert_same_run(&a, &b, &["agent.ckpt"], "");
 }
 
 /// A tiny pixel run stopped by SIGINT inside an episode and resumed is the same run as one
@@ -1608,27 +1633,41 @@ fn a_pixel_run_stopped_by_sigint_resumes_bit_for_bit() {
     };
     let o = bin().args(args(&a)).output().unwrap();
     assert_exit(&o, 0, &["done: 4000 env steps"]);
-    let child = bin()
-        .args(args(&b))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Once the first episode is logged (env step 1000), stop it: the run is then inside its
-    // second episode, whose agent steps are 8 env steps each.
-    let t0 = Instant::now();
-    while !std::fs::read_to_string(b.join("metrics.csv")).is_ok_and(|c| c.lines().count() >= 2) {
-        assert!(t0.elapsed() < Duration::from_secs(600), "no progress");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // SAFETY: sending a signal to our own child.
-    unsafe { libc_kill(child.id() as i32, 2) };
-    let out = child.wait_with_output().unwrap();
-    assert_exit(&out, 0, &["interrupted at env step"]);
-    let st: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(b.join("checkpoints/latest/trainer.json")).unwrap())
+    // Stops the run once its first episode is logged (env step 1000) and a little after: it is
+    // then inside its second episode, whose agent steps are 8 env steps each. A busy machine
+    // can leave it at the episode's boundary when the signal lands; then it is stopped again,
+    // from the start.
+    let stop = || {
+        let child = bin()
+            .args(args(&b))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
             .unwrap();
-    let at = st["step"].as_u64().unwrap();
+        let t0 = Instant::now();
+        while !std::fs::read_to_string(b.join("metrics.csv")).is_ok_and(|c| c.lines().count() >= 2)
+        {
+            assert!(t0.elapsed() < Duration::from_secs(600), "no progress");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        // SAFETY: sending a signal to our own child.
+        unsafe { libc_kill(child.id() as i32, 2) };
+        let out = child.wait_with_output().unwrap();
+        assert_exit(&out, 0, &["interrupted at env step"]);
+        let trainer = b.join("checkpoints/latest/trainer.json");
+        let st: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(trainer).unwrap()).unwrap();
+        st["step"].as_u64().unwrap()
+    };
+    let mut at = stop();
+    for _ in 0..3 {
+        if !at.is_multiple_of(1000) {
+            break;
+        }
+        std::fs::remove_dir_all(&b).unwrap();
+        at = stop();
+    }
     assert!(
         (1000..4000).contains(&at) && !at.is_multiple_of(1000),
         "stopped at {at}"
@@ -1642,22 +1681,12 @@ fn a_pixel_run_stopped_by_sigint_resumes_bit_for_bit() {
             "done: 4000 env steps",
         ],
     );
-    let (ma, mb) = (
-        metrics_without_wall_clock(&a),
-        metrics_without_wall_clock(&b),
+    assert_same_run(
+        &a,
+        &b,
+        &["agent.ckpt", "replay.bin"],
+        &format!(" (stopped at {at})"),
     );
-    assert!(ma.len() > 4, "{ma:?}");
-    for (i, (x, y)) in ma.iter().zip(&mb).enumerate() {
-        assert_eq!(x, y, "metrics.csv line {i} differs (stopped at {at})");
-    }
-    assert_eq!(ma.len(), mb.len());
-    for f in ["agent.ckpt", "replay.bin"] {
-        let read = |d: &Path| std::fs::read(d.join("checkpoints/latest").join(f)).unwrap();
-        assert!(
-            read(&a) == read(&b),
-            "the final {f} differs (stopped at {at})"
-        );
-    }
 }
 
 #[test]

@@ -128,10 +128,14 @@ fn swingup_reset_distribution() {
 fn balance_reset_distribution() {
     let mut env = state_env("cartpole_balance", 1);
     let (mut xs, mut angles) = (vec![], vec![]);
+    let mut vels = [vec![], vec![]];
     for seed in 0..2000 {
         env.reset(Some(seed)).unwrap();
         xs.push(env.qpos()[0]);
         angles.push(env.qpos()[1]);
+        for (v, &q) in vels.iter_mut().zip(env.qvel()) {
+            v.push(q);
+        }
     }
     assert!(xs.iter().all(|x| x.abs() <= 0.1) && angles.iter().all(|a| a.abs() <= 0.034));
     let (mx, sx) = mean_std(&xs);
@@ -142,6 +146,29 @@ fn balance_reset_distribution() {
         "{mx} {sx}"
     );
     assert!((sa - 0.034 / 3f64.sqrt()).abs() < 0.0015, "{sa}");
+    // Both velocities (cart, then hinge) 0.01 N(0,1), as in the swing-up: mean within 4
+    // standard errors, std within 10%; the two draws are independent.
+    assert_eq!(env.qvel().len(), 2);
+    for (i, v) in vels.iter().enumerate() {
+        let (m, s) = mean_std(v);
+        assert!(
+            m.abs() < 9e-4 && (s - 0.01).abs() < 0.001,
+            "qvel[{i}] {m} {s}"
+        );
+    }
+    let (m0, s0) = mean_std(&vels[0]);
+    let (m1, s1) = mean_std(&vels[1]);
+    let cov = vels[0]
+        .iter()
+        .zip(&vels[1])
+        .map(|(a, b)| (a - m0) * (b - m1))
+        .sum::<f64>()
+        / (vels[0].len() - 1) as f64;
+    assert!(
+        (cov / (s0 * s1)).abs() < 0.1,
+        "correlation {}",
+        cov / (s0 * s1)
+    );
 }
 
 #[test]

@@ -1,4 +1,5 @@
-//! `train TASK --smoke` on each benchmark task beyond cartpole, from state and from pixels (EGL):
+//! `train TASK --smoke` on each benchmark task beyond cartpole (and reacher_hard from state),
+//! from state and from pixels (EGL):
 //! the whole loop (collect, update, evaluate, checkpoint, video) on the task's env, at the
 //! task's own default action repeat.
 
@@ -6,7 +7,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{run, text};
+use common::{TINY_PIXELS, run, text};
 
 /// The six tasks and their default action repeats from pixels (from state every task uses 2).
 const TASKS: [(&str, u64); 6] = [
@@ -46,18 +47,8 @@ fn smoke(task: &str, obs: &str, repeat: u64) {
     if obs == "pixels" {
         // The task's env, render and loop at a tiny network and image: the plumbing is what
         // this checks, and `cli`'s full-size pixel smoke run covers the default network.
-        args.extend([
-            "--gl",
-            "egl",
-            "--set",
-            "env.image_size=32",
-            "--set",
-            "agent.conv_filters=8",
-            "--set",
-            "agent.hidden=[32, 32]",
-            "--set",
-            "agent.batch_size=16",
-        ]);
+        args.extend(["--gl", "egl"]);
+        args.extend(TINY_PIXELS);
     }
     let o = run(&args);
     let t = text(&o);
@@ -130,7 +121,8 @@ fn smoke(task: &str, obs: &str, repeat: u64) {
 
 #[test]
 fn every_task_runs_the_training_loop_from_state() {
-    for (task, _) in TASKS {
+    // reacher_hard too: its env differs from reacher_easy's only in the target's size.
+    for (task, _) in TASKS.iter().chain(&[("reacher_hard", 4)]) {
         smoke(task, "state", 2);
     }
 }

@@ -26,3 +26,19 @@ pub fn text(o: &Output) -> String {
         String::from_utf8_lossy(&o.stderr)
     )
 }
+
+/// `--set` flags for a tiny pixel agent and image (32x32 frames, 8 conv filters, 32-32 heads,
+/// batch 16), for the tests of pixel plumbing (run directory, resume, old configs, the actor
+/// thread, precision, each task's loop) at a fraction of the default network's cost. The
+/// full-size pixel smoke run is `cli`'s `smoke_pixels_egl_then_resume`.
+#[allow(dead_code)]
+pub const TINY_PIXELS: [&str; 8] = [
+    "--set",
+    "env.image_size=32",
+    "--set",
+    "agent.conv_filters=8",
+    "--set",
+    "agent.hidden=[32, 32]",
+    "--set",
+    "agent.batch_size=16",
+];
