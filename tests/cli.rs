@@ -440,6 +440,24 @@ fn smoke_state_with_policy_delay_2() {
     assert!(!actor_losses.is_empty(), "no actor loss logged:\n{csv}");
 }
 
+/// `update_every = 2` runs the updates on every second agent step only: from state (action
+/// repeat 2) a 1000-env-step run past a 400-step warm-up makes 300 agent steps that may update,
+/// and updates on the 150 of them whose index is even; at the default, on all 300.
+#[test]
+fn update_every_2_updates_on_every_second_agent_step() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (every, updates) in [("1", 300), ("2", 150)] {
+        let dir = tmp.path().join(every);
+        state_run_1000(&dir, &["--set", &format!("update_every={every}")]);
+        let summary: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(
+            summary["updates"], updates,
+            "update_every={every}: {summary}"
+        );
+    }
+}
+
 /// `train cartpole_swingup --smoke --quiet --out DIR EXTRA...`, checked to exit 0 after 2000
 /// env steps with a complete run directory; returns the output and the summary.
 fn smoke(dir: &Path, extra: &[&str]) -> (Output, serde_json::Value) {

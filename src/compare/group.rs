@@ -260,6 +260,9 @@ pub fn group_label(cfg: &TrainConfig) -> String {
     if cfg.updates_per_step != preset.updates_per_step {
         changed.push(format!("updates_per_step={}", cfg.updates_per_step));
     }
+    if cfg.update_every != preset.update_every {
+        changed.push(format!("update_every={}", cfg.update_every));
+    }
     if cfg.actor_thread != preset.actor_thread {
         changed.push(format!("actor_thread={}", cfg.actor_thread));
     }

@@ -26,6 +26,11 @@ pub struct TrainConfig {
     pub threads: usize,
     /// Gradient updates per agent step once warm-up is over.
     pub updates_per_step: usize,
+    /// The updates run on every this many agent steps: 1, every agent step; 2, every second
+    /// one (the agent steps done before it a multiple of 2), as DrQ-v2 does. Absent in older
+    /// configs: 1.
+    #[serde(default = "one")]
+    pub update_every: u64,
     /// Step and render the training env on an actor thread (with a CPU copy of the policy)
     /// while the learner updates. Off: the sequential loop, bit-for-bit reproducible.
     #[serde(default)]
@@ -111,6 +116,7 @@ impl TrainConfig {
             // One update of batch 256 per agent step, pixels and state: on cartpole from pixels
             // (repeat 8) 12.4k updates, 3.2M samples, in 100k env steps.
             updates_per_step: 1,
+            update_every: 1,
             actor_thread: false,
             actor_sync_every: 1,
             eval_every: 10_000,
@@ -174,6 +180,9 @@ impl TrainConfig {
         }
         if self.updates_per_step == 0 {
             return Err("updates_per_step must be at least 1 (0 would never train)".into());
+        }
+        if self.update_every == 0 {
+            return Err("update_every must be at least 1 (0 would never train)".into());
         }
         self.env.validate().map_err(|e| e.to_string())?;
         self.agent.validate().map_err(|e| e.to_string())?;

@@ -354,7 +354,10 @@ impl Trainer {
         {
             tch::set_num_threads(n as i32);
         }
-        if step < self.cfg.agent.warmup_steps || self.replay.len() < self.cfg.agent.batch_size {
+        if step < self.cfg.agent.warmup_steps
+            || self.replay.len() < self.cfg.agent.batch_size
+            || !self.st.agent_steps.is_multiple_of(self.cfg.update_every)
+        {
             return Ok(());
         }
         let n = tch::get_num_threads().max(1) as usize;
