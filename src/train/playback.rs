@@ -243,11 +243,10 @@ pub fn evaluate(
         )));
     }
     let (run, ck) = locate_checkpoint(arg, which)?;
-    let mut cfg = RunDir::unlocked(&run).read_config()?;
-    cfg.validate().map_err(|e| {
-        let config = RunDir::unlocked(&run).config_file();
-        TrainError::Input(format!("{}: {e}", config.display()))
-    })?;
+    let dir = RunDir::unlocked(&run);
+    let mut cfg = dir.read_config()?;
+    cfg.validate()
+        .map_err(|e| TrainError::Input(format!("{}: {e}", dir.config_file().display())))?;
     let desc = saved_description(&ck)?;
     keep_trained_look(&mut cfg.env, desc.as_ref());
     let mut env = Env::new(cfg.env.clone())?;
@@ -262,7 +261,7 @@ pub fn evaluate(
         .map_err(TrainError::Input)?;
     }
     let mut agent = load_agent(&run, &ck, &cfg, &env, desc.as_ref())?;
-    let videos = RunDir::unlocked(&run).videos_dir();
+    let videos = dir.videos_dir();
     if video {
         std::fs::create_dir_all(&videos).map_err(|e| TrainError::io(&videos, e))?;
     }
