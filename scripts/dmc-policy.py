@@ -120,6 +120,8 @@ class Policy:
                 x = self._trunk(x, self.arch["encoder"]["trunk"])
         else:
             x = obs.astype(np.float32)
+            if self.arch["encoder"].get("trunk") is not None:
+                x = self._trunk(x, self.arch["encoder"]["trunk"])
         for h in self.arch["actor"]["hidden"]:
             x = np.maximum(self._linear(x, h), 0)
         return np.tanh(self._linear(x, self.arch["actor"]["output"]))

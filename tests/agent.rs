@@ -377,6 +377,71 @@ fn gradient_routing_state() {
     check_routing(&c, ObsSpec::State { dim: 5 });
 }
 
+/// The state trunk is the encoder: trained by the critic loss only, soft-updated at the
+/// encoder's rate, and what the heads read.
+#[test]
+fn gradient_routing_state_trunk() {
+    threads();
+    let mut c = AgentConfig::preset(Preset::Default, false);
+    c.state_trunk = true;
+    c.trunk_dim = 6;
+    c.hidden = vec![16, 16];
+    let obs = ObsSpec::State { dim: 5 };
+    let a = Agent::new(&c, obs, 2, Device::Cpu, 1).unwrap();
+    assert_eq!(
+        layout_of(&a, "encoder"),
+        [
+            ("trunk.linear.weight".to_string(), vec![6, 5]),
+            ("trunk.linear.bias".to_string(), vec![6]),
+            ("trunk.ln.weight".to_string(), vec![6]),
+            ("trunk.ln.bias".to_string(), vec![6]),
+        ]
+    );
+    assert_eq!(
+        layout_of(&a, "actor")[0],
+        ("fc0.weight".to_string(), vec![16, 6])
+    );
+    check_routing(&c, obs);
+    c.encoder_tau = 0.05;
+    check_routing(&c, obs);
+    // The paper's separate encoders: the actor's own trunk, trained by the actor loss.
+    c.separate_encoders = true;
+    check_routing(&c, obs);
+    // A trunk needs a width.
+    c.trunk_dim = 0;
+    let e = Agent::new(&c, obs, 2, Device::Cpu, 1).err().unwrap();
+    assert!(e.to_string().contains("trunk_dim"), "{e}");
+}
+
+/// The state trunk's features by hand from its exported weights: tanh(LN(W s + b)), in the
+/// critic's encoder and in the target's.
+#[test]
+fn state_trunk_features_by_hand() {
+    threads();
+    let mut c = AgentConfig::preset(Preset::Default, false);
+    c.state_trunk = true;
+    c.trunk_dim = 7;
+    let obs = ObsSpec::State { dim: 4 };
+    let mut a = Agent::new(&c, obs, 2, Device::Cpu, 3).unwrap();
+    let mut rng = AgentRng::new(4);
+    for _ in 0..3 {
+        a.update(&random_batch(&mut rng, obs, 2, 8), 0).unwrap();
+    }
+    let s = [0.5f32, -1.5, 2.0, 0.25, -0.1, 0.3, 0.0, 4.0];
+    let got = a.features(ObsRef::State(&s)).unwrap();
+    let e = params_of(&a, "encoder", false);
+    let x = Tensor::from_slice(&s).view([2, 4]);
+    let h = dense(&x, &e("trunk.linear.weight"), &e("trunk.linear.bias"));
+    let want = layer_norm(&h, &e("trunk.ln.weight"), &e("trunk.ln.bias")).tanh();
+    let want = Vec::<f32>::try_from(want.view([-1])).unwrap();
+    assert_eq!(got.len(), 14);
+    for (g, w) in got.iter().zip(&want) {
+        assert!((g - w).abs() < 1e-6, "{g} vs {w}");
+    }
+    // The critic's first layer reads the 7 features, not the 4 state numbers.
+    assert_eq!(layout_of(&a, "critic")[0].1, vec![c.hidden[0] as i64, 7]);
+}
+
 /// Dense layer by hand from exported weights.
 /// A lookup of `group`'s parameters by name, in its target (`target`) or online copy, detached.
 fn params_of<'a>(agent: &'a Agent, group: &str, target: bool) -> impl Fn(&str) -> Tensor + 'a {
@@ -722,18 +787,30 @@ fn state_agent_computes_in_fp32_whatever_the_precision() {
 /// With LayerNorm in the critic heads it learns the same task.
 #[test]
 fn state_agent_learns_point_mass_critic_layer_norm() {
-    point_mass_with(Precision::Fp32, true);
+    point_mass_with(Precision::Fp32, "critic LayerNorm", |c| {
+        c.critic_layer_norm = true
+    });
+}
+
+/// Through the state trunk (the heads and the actor read tanh(LN(W s + b)), trained by the
+/// critic alone) it learns the same task.
+#[test]
+fn state_agent_learns_point_mass_through_the_state_trunk() {
+    point_mass_with(Precision::Fp32, "state trunk", |c| {
+        c.state_trunk = true;
+        c.trunk_dim = 16;
+    });
 }
 
 fn point_mass(precision: Precision) {
-    point_mass_with(precision, false);
+    point_mass_with(precision, "the default", |_| {});
 }
 
-fn point_mass_with(precision: Precision, critic_ln: bool) {
+fn point_mass_with(precision: Precision, what: &str, tweak: impl Fn(&mut AgentConfig)) {
     threads();
     let mut c = AgentConfig::preset(Preset::Default, false);
     c.precision = precision;
-    c.critic_layer_norm = critic_ln;
+    tweak(&mut c);
     c.hidden = vec![64, 64];
     c.actor_lr = 1e-3;
     c.critic_lr = 1e-3;
@@ -817,7 +894,7 @@ fn point_mass_with(precision: Precision, critic_ln: bool) {
         rand_dist / n_eval as f32,
     );
     eprintln!(
-        "point mass {precision:?}, critic LayerNorm {critic_ln}: final |x - goal| {dist:.3} (random {rand_dist:.3}), return {ret:.2}"
+        "point mass {precision:?}, {what}: final |x - goal| {dist:.3} (random {rand_dist:.3}), return {ret:.2}"
     );
     assert!(
         dist < 0.08,
@@ -1014,6 +1091,10 @@ fn checkpoint_roundtrip_is_bit_identical() {
         &AgentConfig::preset(Preset::Paper, false),
         ObsSpec::State { dim: 5 },
     );
+    let mut trunk = AgentConfig::preset(Preset::Default, false);
+    trunk.state_trunk = true;
+    trunk.hidden = vec![16, 16];
+    roundtrip(&trunk, ObsSpec::State { dim: 5 });
 }
 
 #[test]

@@ -166,6 +166,13 @@ pub struct AgentConfig {
     /// critic's trunk output, detached (SAC-AE, DrQ). Ignored for state and without a trunk;
     /// not combinable with `separate_encoders` (whose actor encoder has its own trunk already).
     pub actor_trunk: bool,
+    /// State: the encoder is the pixel encoder's trunk without the convs, Linear(state,
+    /// `trunk_dim`) + LayerNorm + tanh, trained by the critic loss, with the actor reading its
+    /// output detached, as it reads the pixel trunk's. `false`: the heads read the state vector
+    /// itself (paper). Needs `trunk_dim > 0`; ignored for pixels. Missing from a config file =
+    /// off, so run directories written before this option existed read back as they ran.
+    #[serde(default)]
+    pub state_trunk: bool,
     /// Pixel value range inside the encoder.
     pub pixel_range: PixelRange,
     /// Run the conv encoder in channels-last (NHWC) memory layout, which oneDNN prefers on CPU
@@ -348,6 +355,7 @@ impl AgentConfig {
             conv_strides: vec![2, 1, 1],
             trunk_dim: 0,
             actor_trunk: false,
+            state_trunk: false,
             pixel_range: PixelRange::ZeroOne,
             channels_last: true,
             final_layer_init: if pixels { 3e-4 } else { 3e-3 },
@@ -402,6 +410,7 @@ impl AgentConfig {
             conv_strides: vec![2, 1, 1],
             trunk_dim: 50,
             actor_trunk: false,
+            state_trunk: false,
             pixel_range: PixelRange::Centered,
             channels_last: true,
             final_layer_init: 0.0,
@@ -543,6 +552,9 @@ impl AgentConfig {
         }
         if self.conv_filters == 0 || self.conv_kernel == 0 {
             return bad("conv_filters and conv_kernel must be > 0".into());
+        }
+        if self.state_trunk && self.trunk_dim == 0 {
+            return bad("state_trunk needs a trunk: set trunk_dim > 0".into());
         }
         if self.actor_trunk && self.separate_encoders {
             return bad(

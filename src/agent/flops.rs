@@ -15,9 +15,10 @@ use super::networks::conv_sizes;
 /// Multiply-adds per sample of the networks' forward passes.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Macs {
-    /// The encoder (all conv layers and the trunk); 0 for state.
+    /// The encoder (all conv layers and the trunk); for state its trunk, or 0 without one.
     pub encoder: f64,
-    /// The first conv layer alone (its backward needs no input gradient).
+    /// The first layer that reads the data alone (its backward needs no input gradient): the
+    /// first conv layer, or the state trunk's linear.
     pub first_conv: f64,
     /// The actor MLP (with its own trunk, if `actor_trunk`).
     pub actor: f64,
@@ -29,6 +30,10 @@ pub struct Macs {
 pub fn macs(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize) -> Macs {
     // (encoder, first conv, encoder output width, the DrQ-v2 actor trunk's multiply-adds)
     let (encoder, first_conv, feat, actor_trunk) = match obs {
+        ObsSpec::State { dim } if cfg.state_trunk && cfg.trunk_dim > 0 => {
+            let t = cfg.trunk_dim as f64;
+            (dim as f64 * t, dim as f64 * t, t, 0.0)
+        }
         ObsSpec::State { dim } => (0.0, 0.0, dim as f64, 0.0),
         ObsSpec::Pixels {
             channels,
@@ -184,5 +189,19 @@ mod tests {
         assert_eq!((m.encoder, m.first_conv), (0.0, 0.0));
         // 5 -> 400 -> (400 + 1) -> 300 -> 1
         assert_eq!(m.critic_head, 5.0 * 400.0 + 401.0 * 300.0 + 300.0);
+    }
+
+    #[test]
+    fn the_state_trunk_is_the_encoders_work_and_the_heads_read_its_width() {
+        let mut c = AgentConfig::preset(Preset::Default, false);
+        c.state_trunk = true;
+        c.trunk_dim = 10;
+        c.hidden = vec![8, 6];
+        let m = macs(&c, ObsSpec::State { dim: 5 }, 2);
+        // Trunk 5 -> 10, which reads the data (no input gradient): all of it is "first".
+        assert_eq!((m.encoder, m.first_conv), (50.0, 50.0));
+        // actor 10 -> 8 -> 6 -> 2; critic 10 -> 8, (8 + 2) -> 6 -> 1
+        assert_eq!(m.actor, 80.0 + 48.0 + 12.0);
+        assert_eq!(m.critic_head, 80.0 + 60.0 + 6.0);
     }
 }

@@ -189,12 +189,17 @@ pub enum Encoder {
         /// Input shape (C, H, W).
         in_shape: [i64; 3],
     },
-    /// The state vector itself, optionally batch-normalised (paper).
+    /// The state vector, optionally batch-normalised (paper), optionally through the
+    /// Linear+LayerNorm+tanh trunk (`state_trunk`).
     State {
         /// Input batch norm.
         bn: Option<Bn>,
+        /// The trunk over the (normalised) state; `None`: the state is the features.
+        trunk: Option<Trunk>,
         /// State width.
         dim: i64,
+        /// Feature width out of the encoder: `dim`, or the trunk's width.
+        out_dim: i64,
     },
 }
 
@@ -202,10 +207,22 @@ impl Encoder {
     /// Declares the encoder's parameters in `b`.
     pub fn build(cfg: &AgentConfig, obs: &ObsSpec, b: &mut Builder, ck: Kind) -> Encoder {
         match *obs {
-            ObsSpec::State { dim } => Encoder::State {
-                bn: cfg.batch_norm.then(|| bn(b, "bn_in", dim as i64)),
-                dim: dim as i64,
-            },
+            ObsSpec::State { dim } => {
+                let dim = dim as i64;
+                let bn = cfg.batch_norm.then(|| bn(b, "bn_in", dim));
+                let (trunk, out_dim) = if cfg.state_trunk && cfg.trunk_dim > 0 {
+                    let t = cfg.trunk_dim as i64;
+                    (Some(Trunk::build(b, "", dim, t)), t)
+                } else {
+                    (None, dim)
+                };
+                Encoder::State {
+                    bn,
+                    trunk,
+                    dim,
+                    out_dim,
+                }
+            }
             ObsSpec::Pixels {
                 channels,
                 height,
@@ -255,8 +272,7 @@ impl Encoder {
     /// Width of the features.
     pub fn out_dim(&self) -> i64 {
         match self {
-            Encoder::Pixels { out_dim, .. } => *out_dim,
-            Encoder::State { dim, .. } => *dim,
+            Encoder::Pixels { out_dim, .. } | Encoder::State { out_dim, .. } => *out_dim,
         }
     }
 
@@ -307,16 +323,22 @@ impl Encoder {
     }
 
     /// `(conv features, features)`: the conv output flattened in (H, W, C) order (before the
-    /// trunk) and the encoder's output (after the trunk; the same tensor without one, or for
-    /// state).
+    /// trunk) and the encoder's output (after the trunk; the same tensor without one). State:
+    /// the (normalised) state vector and the encoder's output.
     pub fn forward_both(&self, ps: &ParamSet, x: &Tensor, train: bool) -> (Tensor, Tensor) {
         match self {
-            Encoder::State { bn, .. } => {
-                let f = match bn {
+            Encoder::State { bn, trunk, .. } => {
+                let s = match bn {
                     Some(n) => apply_bn(ps, *n, x, train),
                     None => x.shallow_clone(),
                 };
-                (f.shallow_clone(), f)
+                match trunk {
+                    Some(t) => {
+                        let f = t.forward(ps, &s, Kind::Float);
+                        (s, f)
+                    }
+                    None => (s.shallow_clone(), s),
+                }
             }
             Encoder::Pixels {
                 convs,

@@ -199,9 +199,10 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
                 "trunk": (cfg.trunk_dim > 0).then(|| trunk_json(enc.conv_dim(), cfg.trunk_dim, "encoder.")),
             })
         }
-        ObsSpec::State { .. } => {
-            json!({"batch_norm_input": cfg.batch_norm.then(|| bn_json("encoder.bn_in"))})
-        }
+        ObsSpec::State { dim } => json!({
+            "batch_norm_input": cfg.batch_norm.then(|| bn_json("encoder.bn_in")),
+            "trunk": cfg.state_trunk.then(|| trunk_json(dim as i64, cfg.trunk_dim, "encoder.")),
+        }),
     };
     let actor_input = if agent.actor_trunk {
         "the encoder's conv features (flattened), through the actor's own trunk"
@@ -209,6 +210,8 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
         "the encoder's trunk output"
     } else if agent.obs.is_pixels() {
         "the encoder's conv features (flattened)"
+    } else if cfg.state_trunk {
+        "the encoder's trunk output over the state vector"
     } else {
         "the state vector"
     };
