@@ -159,7 +159,8 @@ pub struct AgentConfig {
     /// Stride of each conv layer; its length is the number of conv layers.
     pub conv_strides: Vec<usize>,
     /// Width of the Linear + LayerNorm + tanh trunk after the conv layers (DrQ-v2); 0 = no trunk,
-    /// the flattened conv features feed the MLPs directly (paper).
+    /// the flattened conv features feed the MLPs directly (paper). From state it is the width
+    /// of the state trunk, which only `state_trunk` builds.
     pub trunk_dim: usize,
     /// Pixels with a trunk: the actor gets its own Linear + LayerNorm + tanh trunk, trained by
     /// the actor loss, over the detached conv features (DrQ-v2). `false`: the actor reads the
