@@ -377,14 +377,20 @@ fn gradient_routing_state() {
     check_routing(&c, ObsSpec::State { dim: 5 });
 }
 
+/// The state default with a state trunk of width `t`.
+fn state_trunk_cfg(t: usize) -> AgentConfig {
+    let mut c = AgentConfig::preset(Preset::Default, false);
+    c.state_trunk = true;
+    c.trunk_dim = t;
+    c
+}
+
 /// The state trunk is the encoder: trained by the critic loss only, soft-updated at the
 /// encoder's rate, and what the heads read.
 #[test]
 fn gradient_routing_state_trunk() {
     threads();
-    let mut c = AgentConfig::preset(Preset::Default, false);
-    c.state_trunk = true;
-    c.trunk_dim = 6;
+    let mut c = state_trunk_cfg(6);
     c.hidden = vec![16, 16];
     let obs = ObsSpec::State { dim: 5 };
     let a = Agent::new(&c, obs, 2, Device::Cpu, 1).unwrap();
@@ -413,14 +419,11 @@ fn gradient_routing_state_trunk() {
     assert!(e.to_string().contains("trunk_dim"), "{e}");
 }
 
-/// The state trunk's features by hand from its exported weights: tanh(LN(W s + b)), in the
-/// critic's encoder and in the target's.
+/// The state trunk's features by hand from its online weights: tanh(LN(W s + b)).
 #[test]
 fn state_trunk_features_by_hand() {
     threads();
-    let mut c = AgentConfig::preset(Preset::Default, false);
-    c.state_trunk = true;
-    c.trunk_dim = 7;
+    let c = state_trunk_cfg(7);
     let obs = ObsSpec::State { dim: 4 };
     let mut a = Agent::new(&c, obs, 2, Device::Cpu, 3).unwrap();
     let mut rng = AgentRng::new(4);
@@ -1091,8 +1094,7 @@ fn checkpoint_roundtrip_is_bit_identical() {
         &AgentConfig::preset(Preset::Paper, false),
         ObsSpec::State { dim: 5 },
     );
-    let mut trunk = AgentConfig::preset(Preset::Default, false);
-    trunk.state_trunk = true;
+    let mut trunk = state_trunk_cfg(50);
     trunk.hidden = vec![16, 16];
     roundtrip(&trunk, ObsSpec::State { dim: 5 });
 }

@@ -157,6 +157,17 @@ impl Trunk {
         }
     }
 
+    /// A trunk of width `t` over `flat` inputs, or none for `t = 0`; with the width of the
+    /// features out of it.
+    fn optional(b: &mut Builder, flat: i64, t: usize) -> (Option<Trunk>, i64) {
+        if t > 0 {
+            let t = t as i64;
+            (Some(Trunk::build(b, "", flat, t)), t)
+        } else {
+            (None, flat)
+        }
+    }
+
     /// The matmul in the compute kind, LayerNorm and tanh in fp32.
     fn forward(&self, ps: &ParamSet, x: &Tensor, ck: Kind) -> Tensor {
         apply_ln(ps, self.ln, &apply_lin(ps, self.lin, x, ck)).tanh()
@@ -210,12 +221,8 @@ impl Encoder {
             ObsSpec::State { dim } => {
                 let dim = dim as i64;
                 let bn = cfg.batch_norm.then(|| bn(b, "bn_in", dim));
-                let (trunk, out_dim) = if cfg.state_trunk && cfg.trunk_dim > 0 {
-                    let t = cfg.trunk_dim as i64;
-                    (Some(Trunk::build(b, "", dim, t)), t)
-                } else {
-                    (None, dim)
-                };
+                let width = if cfg.state_trunk { cfg.trunk_dim } else { 0 };
+                let (trunk, out_dim) = Trunk::optional(b, dim, width);
                 Encoder::State {
                     bn,
                     trunk,
@@ -247,12 +254,7 @@ impl Encoder {
                     .copied()
                     .unwrap_or((height as i64, width as i64));
                 let flat = c * h * w;
-                let (trunk, out_dim) = if cfg.trunk_dim > 0 {
-                    let t = cfg.trunk_dim as i64;
-                    (Some(Trunk::build(b, "", flat, t)), t)
-                } else {
-                    (None, flat)
-                };
+                let (trunk, out_dim) = Trunk::optional(b, flat, cfg.trunk_dim);
                 Encoder::Pixels {
                     convs,
                     strides: cfg.conv_strides.iter().map(|&s| s as i64).collect(),
