@@ -455,6 +455,11 @@ impl AgentConfig {
         Ok(cfg)
     }
 
+    /// Width of the state encoder's trunk: `trunk_dim` with `state_trunk`, else 0 (no trunk).
+    pub fn state_trunk_width(&self) -> usize {
+        if self.state_trunk { self.trunk_dim } else { 0 }
+    }
+
     /// The soft update rate of a parameter group's target (the names of `Agent::groups`):
     /// `encoder_tau` for `encoder` and `actor_encoder` when it is set, `tau` otherwise.
     pub fn target_rate(&self, group: &str) -> f64 {

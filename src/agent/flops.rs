@@ -30,8 +30,8 @@ pub struct Macs {
 pub fn macs(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize) -> Macs {
     // (encoder, first conv, encoder output width, the DrQ-v2 actor trunk's multiply-adds)
     let (encoder, first_conv, feat, actor_trunk) = match obs {
-        ObsSpec::State { dim } if cfg.state_trunk && cfg.trunk_dim > 0 => {
-            let t = cfg.trunk_dim as f64;
+        ObsSpec::State { dim } if cfg.state_trunk_width() > 0 => {
+            let t = cfg.state_trunk_width() as f64;
             (dim as f64 * t, dim as f64 * t, t, 0.0)
         }
         ObsSpec::State { dim } => (0.0, 0.0, dim as f64, 0.0),

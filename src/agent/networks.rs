@@ -221,8 +221,7 @@ impl Encoder {
             ObsSpec::State { dim } => {
                 let dim = dim as i64;
                 let bn = cfg.batch_norm.then(|| bn(b, "bn_in", dim));
-                let width = if cfg.state_trunk { cfg.trunk_dim } else { 0 };
-                let (trunk, out_dim) = Trunk::optional(b, dim, width);
+                let (trunk, out_dim) = Trunk::optional(b, dim, cfg.state_trunk_width());
                 Encoder::State {
                     bn,
                     trunk,

@@ -201,7 +201,8 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
         }
         ObsSpec::State { dim } => json!({
             "batch_norm_input": cfg.batch_norm.then(|| bn_json("encoder.bn_in")),
-            "trunk": cfg.state_trunk.then(|| trunk_json(dim as i64, cfg.trunk_dim, "encoder.")),
+            "trunk": (cfg.state_trunk_width() > 0)
+                .then(|| trunk_json(dim as i64, cfg.state_trunk_width(), "encoder.")),
         }),
     };
     let actor_input = if agent.actor_trunk {
@@ -210,7 +211,7 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
         "the encoder's trunk output"
     } else if agent.obs.is_pixels() {
         "the encoder's conv features (flattened)"
-    } else if cfg.state_trunk {
+    } else if cfg.state_trunk_width() > 0 {
         "the encoder's trunk output over the state vector"
     } else {
         "the state vector"
