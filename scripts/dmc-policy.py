@@ -121,6 +121,9 @@ class Policy:
         else:
             x = obs.astype(np.float32)
             if self.arch["encoder"].get("trunk") is not None:
+                for h in self.arch["encoder"].get("hidden", []):
+                    x = self._linear(x, h)
+                    x = np.where(x > 0, x, np.expm1(np.minimum(x, 0)))  # ELU
                 x = self._trunk(x, self.arch["encoder"]["trunk"])
         for h in self.arch["actor"]["hidden"]:
             x = np.maximum(self._linear(x, h), 0)

@@ -445,6 +445,83 @@ fn state_trunk_features_by_hand() {
     assert_eq!(layout_of(&a, "critic")[0].1, vec![c.hidden[0] as i64, 7]);
 }
 
+/// ELU layers before the state trunk (`state_encoder_hidden`): encoder parameters (trained by
+/// the critic loss only, soft-updated with the trunk), the features tanh(LN(W2 elu(W1 s + b1)
+/// + b2)) by hand, and a policy file that describes them in order.
+#[test]
+fn state_encoder_hidden_layers_feed_the_trunk() {
+    threads();
+    let mut c = state_trunk_cfg(6);
+    c.hidden = vec![16, 16];
+    c.state_encoder_hidden = vec![8, 7];
+    let obs = ObsSpec::State { dim: 5 };
+    let mut a = Agent::new(&c, obs, 2, Device::Cpu, 3).unwrap();
+    let shapes: Vec<(String, Vec<i64>)> = [
+        ("hidden0.weight", vec![8, 5]),
+        ("hidden0.bias", vec![8]),
+        ("hidden1.weight", vec![7, 8]),
+        ("hidden1.bias", vec![7]),
+        ("trunk.linear.weight", vec![6, 7]),
+        ("trunk.linear.bias", vec![6]),
+        ("trunk.ln.weight", vec![6]),
+        ("trunk.ln.bias", vec![6]),
+    ]
+    .into_iter()
+    .map(|(n, s)| (n.to_string(), s))
+    .collect();
+    assert_eq!(layout_of(&a, "encoder"), shapes);
+    assert_eq!(layout_of(&a, "critic")[0].1, vec![16, 6]);
+    check_routing(&c, obs);
+    let mut rng = AgentRng::new(4);
+    for _ in 0..3 {
+        a.update(&random_batch(&mut rng, obs, 2, 8), 0).unwrap();
+    }
+    let s = [0.5f32, -1.5, 2.0, 0.25, -3.0, 0.3, 0.0, 4.0, -2.5, 1.0];
+    let got = a.features(ObsRef::State(&s)).unwrap();
+    let e = params_of(&a, "encoder", false);
+    let elu = |x: Tensor| x.clamp_min(0.0) + (x.clamp_max(0.0).exp() - 1.0);
+    let x = Tensor::from_slice(&s).view([2, 5]);
+    let h1 = dense(&x, &e("hidden0.weight"), &e("hidden0.bias"));
+    // Both branches of the ELU are exercised.
+    assert!(h1.min().double_value(&[]) < 0.0 && h1.max().double_value(&[]) > 0.0);
+    let h2 = elu(dense(&elu(h1), &e("hidden1.weight"), &e("hidden1.bias")));
+    let t = dense(&h2, &e("trunk.linear.weight"), &e("trunk.linear.bias"));
+    let want = layer_norm(&t, &e("trunk.ln.weight"), &e("trunk.ln.bias")).tanh();
+    let want = Vec::<f32>::try_from(want.view([-1])).unwrap();
+    assert_eq!(got.len(), 12);
+    for (g, w) in got.iter().zip(&want) {
+        assert!((g - w).abs() < 1e-5, "{g} vs {w}");
+    }
+    // The policy file lists them between the state and the trunk, with their widths.
+    let d = policy_file::describe(&a, None);
+    let enc = &d["architecture"]["encoder"];
+    let hid = enc["hidden"].as_array().unwrap();
+    let dims: Vec<_> = hid
+        .iter()
+        .map(|l| (l["in"].as_i64().unwrap(), l["out"].as_i64().unwrap()))
+        .collect();
+    assert_eq!(dims, [(5, 8), (8, 7)]);
+    assert!(hid.iter().all(|l| l["activation"] == "elu"));
+    assert_eq!(hid[1]["weight"], "encoder.hidden1.weight");
+    assert_eq!(enc["trunk"]["linear"]["in"], 7);
+    // Without them the list is empty and the trunk reads the state.
+    let plain = Agent::new(&state_trunk_cfg(6), obs, 2, Device::Cpu, 3).unwrap();
+    let d = policy_file::describe(&plain, None);
+    assert_eq!(
+        d["architecture"]["encoder"]["hidden"],
+        serde_json::json!([])
+    );
+    assert_eq!(d["architecture"]["encoder"]["trunk"]["linear"]["in"], 5);
+    // They feed the trunk, so they need it; and a width of 0 is an error.
+    c.state_trunk = false;
+    let e = Agent::new(&c, obs, 2, Device::Cpu, 1).err().unwrap();
+    assert!(e.to_string().contains("state_encoder_hidden"), "{e}");
+    c.state_trunk = true;
+    c.state_encoder_hidden = vec![8, 0];
+    let e = Agent::new(&c, obs, 2, Device::Cpu, 1).err().unwrap();
+    assert!(e.to_string().contains("positive"), "{e}");
+}
+
 /// Dense layer by hand from exported weights.
 /// A lookup of `group`'s parameters by name, in its target (`target`) or online copy, detached.
 fn params_of<'a>(agent: &'a Agent, group: &str, target: bool) -> impl Fn(&str) -> Tensor + 'a {
@@ -805,6 +882,16 @@ fn state_agent_learns_point_mass_through_the_state_trunk() {
     });
 }
 
+/// With ELU layers before the state trunk (`state_encoder_hidden`) it learns it too.
+#[test]
+fn state_agent_learns_point_mass_through_elu_layers_and_the_trunk() {
+    point_mass_with(Precision::Fp32, "ELU layers and the state trunk", |c| {
+        c.state_trunk = true;
+        c.trunk_dim = 16;
+        c.state_encoder_hidden = vec![32];
+    });
+}
+
 fn point_mass(precision: Precision) {
     point_mass_with(precision, "the default", |_| {});
 }
@@ -1096,6 +1183,8 @@ fn checkpoint_roundtrip_is_bit_identical() {
     );
     let mut trunk = state_trunk_cfg(50);
     trunk.hidden = vec![16, 16];
+    roundtrip(&trunk, ObsSpec::State { dim: 5 });
+    trunk.state_encoder_hidden = vec![12, 10];
     roundtrip(&trunk, ObsSpec::State { dim: 5 });
 }
 

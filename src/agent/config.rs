@@ -174,6 +174,13 @@ pub struct AgentConfig {
     /// off, so run directories written before this option existed read back as they ran.
     #[serde(default)]
     pub state_trunk: bool,
+    /// State with `state_trunk`: widths of the ELU layers between the state and the trunk's
+    /// Linear + LayerNorm + tanh (TD7 and MR.Q embed the state with an ELU MLP before
+    /// normalising it). Empty: the trunk reads the state itself. They belong to the encoder:
+    /// trained by the critic loss, read detached by the actor. Needs `state_trunk`; ignored
+    /// for pixels. Missing from a config file = empty.
+    #[serde(default)]
+    pub state_encoder_hidden: Vec<usize>,
     /// Pixel value range inside the encoder.
     pub pixel_range: PixelRange,
     /// Run the conv encoder in channels-last (NHWC) memory layout, which oneDNN prefers on CPU
@@ -357,6 +364,7 @@ impl AgentConfig {
             trunk_dim: 0,
             actor_trunk: false,
             state_trunk: false,
+            state_encoder_hidden: vec![],
             pixel_range: PixelRange::ZeroOne,
             channels_last: true,
             final_layer_init: if pixels { 3e-4 } else { 3e-3 },
@@ -412,6 +420,7 @@ impl AgentConfig {
             trunk_dim: 50,
             actor_trunk: false,
             state_trunk: false,
+            state_encoder_hidden: vec![],
             pixel_range: PixelRange::Centered,
             channels_last: true,
             final_layer_init: 0.0,
@@ -458,6 +467,16 @@ impl AgentConfig {
     /// Width of the state encoder's trunk: `trunk_dim` with `state_trunk`, else 0 (no trunk).
     pub fn state_trunk_width(&self) -> usize {
         if self.state_trunk { self.trunk_dim } else { 0 }
+    }
+
+    /// Widths of the state encoder's ELU layers before its trunk: `state_encoder_hidden` with
+    /// `state_trunk`, else none.
+    pub fn state_encoder_widths(&self) -> &[usize] {
+        if self.state_trunk {
+            &self.state_encoder_hidden
+        } else {
+            &[]
+        }
     }
 
     /// The soft update rate of a parameter group's target (the names of `Agent::groups`):
@@ -538,12 +557,13 @@ impl AgentConfig {
         if let Some(w) = self
             .hidden
             .iter()
+            .chain(&self.state_encoder_hidden)
             .chain([&self.trunk_dim, &self.conv_filters])
             .find(|&&w| w > MAX_WIDTH)
         {
             return bad(format!(
                 "a layer width of {w} is above the most this agent builds, {MAX_WIDTH} (hidden, \
-                 trunk_dim, conv_filters)"
+                 state_encoder_hidden, trunk_dim, conv_filters)"
             ));
         }
         if self.critic_action_layer > self.hidden.len() - 1 {
@@ -561,6 +581,15 @@ impl AgentConfig {
         }
         if self.state_trunk && self.trunk_dim == 0 {
             return bad("state_trunk needs a trunk: set trunk_dim > 0".into());
+        }
+        if !self.state_encoder_hidden.is_empty() && !self.state_trunk {
+            return bad(
+                "state_encoder_hidden needs state_trunk = true: its layers feed the state trunk"
+                    .into(),
+            );
+        }
+        if self.state_encoder_hidden.contains(&0) {
+            return bad("state_encoder_hidden must list positive widths".into());
         }
         if self.actor_trunk && self.separate_encoders {
             return bad(

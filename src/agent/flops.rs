@@ -15,10 +15,11 @@ use super::networks::conv_sizes;
 /// Multiply-adds per sample of the networks' forward passes.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Macs {
-    /// The encoder (all conv layers and the trunk); for state its trunk, or 0 without one.
+    /// The encoder (all conv layers and the trunk); for state its ELU layers and trunk, or 0
+    /// without a trunk.
     pub encoder: f64,
     /// The first layer that reads the data alone (its backward needs no input gradient): the
-    /// first conv layer, or the state trunk's linear.
+    /// first conv layer, or the state encoder's first linear (ELU layer or trunk).
     pub first_conv: f64,
     /// The actor MLP (with its own trunk, if `actor_trunk`).
     pub actor: f64,
@@ -32,7 +33,18 @@ pub fn macs(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize) -> Macs {
     let (encoder, first_conv, feat, actor_trunk) = match obs {
         ObsSpec::State { dim } if cfg.state_trunk_width() > 0 => {
             let t = cfg.state_trunk_width() as f64;
-            (dim as f64 * t, dim as f64 * t, t, 0.0)
+            let widths: Vec<f64> = cfg
+                .state_encoder_widths()
+                .iter()
+                .map(|&h| h as f64)
+                .chain([t])
+                .collect();
+            let (mut d, mut total) = (dim as f64, 0.0);
+            for &w in &widths {
+                total += d * w;
+                d = w;
+            }
+            (total, dim as f64 * widths[0], t, 0.0)
         }
         ObsSpec::State { dim } => (0.0, 0.0, dim as f64, 0.0),
         ObsSpec::Pixels {
@@ -203,5 +215,10 @@ mod tests {
         // actor 10 -> 8 -> 6 -> 2; critic 10 -> 8, (8 + 2) -> 6 -> 1
         assert_eq!(m.actor, 80.0 + 48.0 + 12.0);
         assert_eq!(m.critic_head, 80.0 + 60.0 + 6.0);
+        // ELU layers 5 -> 4 -> 3 before the trunk: 3 -> 10; only 5 -> 4 reads the data.
+        c.state_encoder_hidden = vec![4, 3];
+        let m2 = macs(&c, ObsSpec::State { dim: 5 }, 2);
+        assert_eq!((m2.encoder, m2.first_conv), (20.0 + 12.0 + 30.0, 20.0));
+        assert_eq!((m2.actor, m2.critic_head), (m.actor, m.critic_head));
     }
 }

@@ -200,12 +200,15 @@ pub enum Encoder {
         /// Input shape (C, H, W).
         in_shape: [i64; 3],
     },
-    /// The state vector, optionally batch-normalised (paper), optionally through the
-    /// Linear+LayerNorm+tanh trunk (`state_trunk`).
+    /// The state vector, optionally batch-normalised (paper), optionally through ELU layers
+    /// (`state_encoder_hidden`) and the Linear+LayerNorm+tanh trunk (`state_trunk`).
     State {
         /// Input batch norm.
         bn: Option<Bn>,
-        /// The trunk over the (normalised) state; `None`: the state is the features.
+        /// Linear + ELU layers between the (normalised) state and the trunk.
+        hidden: Vec<Lin>,
+        /// The trunk over the (normalised) state or the last ELU layer's output; `None`: the
+        /// state is the features.
         trunk: Option<Trunk>,
         /// State width.
         dim: i64,
@@ -221,9 +224,16 @@ impl Encoder {
             ObsSpec::State { dim } => {
                 let dim = dim as i64;
                 let bn = cfg.batch_norm.then(|| bn(b, "bn_in", dim));
-                let (trunk, out_dim) = Trunk::optional(b, dim, cfg.state_trunk_width());
+                let mut d = dim;
+                let mut hidden = Vec::new();
+                for (i, &h) in cfg.state_encoder_widths().iter().enumerate() {
+                    hidden.push(lin(b, &format!("hidden{i}"), d, h as i64, None));
+                    d = h as i64;
+                }
+                let (trunk, out_dim) = Trunk::optional(b, d, cfg.state_trunk_width());
                 Encoder::State {
                     bn,
+                    hidden,
                     trunk,
                     dim,
                     out_dim,
@@ -328,14 +338,20 @@ impl Encoder {
     /// the (normalised) state vector and the encoder's output.
     pub fn forward_both(&self, ps: &ParamSet, x: &Tensor, train: bool) -> (Tensor, Tensor) {
         match self {
-            Encoder::State { bn, trunk, .. } => {
+            Encoder::State {
+                bn, hidden, trunk, ..
+            } => {
                 let s = match bn {
                     Some(n) => apply_bn(ps, *n, x, train),
                     None => x.shallow_clone(),
                 };
+                let mut h = s.shallow_clone();
+                for &l in hidden {
+                    h = apply_lin(ps, l, &h, Kind::Float).elu();
+                }
                 match trunk {
                     Some(t) => {
-                        let f = t.forward(ps, &s, Kind::Float);
+                        let f = t.forward(ps, &h, Kind::Float);
                         (s, f)
                     }
                     None => (s.shallow_clone(), s),

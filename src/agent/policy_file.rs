@@ -199,11 +199,29 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
                 "trunk": (cfg.trunk_dim > 0).then(|| trunk_json(enc.conv_dim(), cfg.trunk_dim, "encoder.")),
             })
         }
-        ObsSpec::State { dim } => json!({
-            "batch_norm_input": cfg.batch_norm.then(|| bn_json("encoder.bn_in")),
-            "trunk": (cfg.state_trunk_width() > 0)
-                .then(|| trunk_json(dim as i64, cfg.state_trunk_width(), "encoder.")),
-        }),
+        ObsSpec::State { dim } => {
+            let mut d = dim as i64;
+            let hidden: Vec<_> = cfg
+                .state_encoder_widths()
+                .iter()
+                .enumerate()
+                .map(|(i, &h)| {
+                    let l = json!({
+                        "weight": format!("encoder.hidden{i}.weight"),
+                        "bias": format!("encoder.hidden{i}.bias"),
+                        "in": d, "out": h, "activation": "elu",
+                    });
+                    d = h as i64;
+                    l
+                })
+                .collect();
+            json!({
+                "batch_norm_input": cfg.batch_norm.then(|| bn_json("encoder.bn_in")),
+                "hidden": hidden,
+                "trunk": (cfg.state_trunk_width() > 0)
+                    .then(|| trunk_json(d, cfg.state_trunk_width(), "encoder.")),
+            })
+        }
     };
     let actor_input = if agent.actor_trunk {
         "the encoder's conv features (flattened), through the actor's own trunk"
@@ -211,6 +229,8 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
         "the encoder's trunk output"
     } else if agent.obs.is_pixels() {
         "the encoder's conv features (flattened)"
+    } else if !cfg.state_encoder_widths().is_empty() {
+        "the encoder's trunk output over its ELU layers over the state vector"
     } else if cfg.state_trunk_width() > 0 {
         "the encoder's trunk output over the state vector"
     } else {
