@@ -434,13 +434,8 @@ fn state_trunk_features_by_hand() {
     let got = a.features(ObsRef::State(&s)).unwrap();
     let e = params_of(&a, "encoder", false);
     let x = Tensor::from_slice(&s).view([2, 4]);
-    let h = dense(&x, &e("trunk.linear.weight"), &e("trunk.linear.bias"));
-    let want = layer_norm(&h, &e("trunk.ln.weight"), &e("trunk.ln.bias")).tanh();
-    let want = Vec::<f32>::try_from(want.view([-1])).unwrap();
     assert_eq!(got.len(), 14);
-    for (g, w) in got.iter().zip(&want) {
-        assert!((g - w).abs() < 1e-6, "{g} vs {w}");
-    }
+    assert_close(&got, &trunk_by_hand(&e, &x), 1e-6);
     // The critic's first layer reads the 7 features, not the 4 state numbers.
     assert_eq!(layout_of(&a, "critic")[0].1, vec![c.hidden[0] as i64, 7]);
 }
@@ -485,13 +480,8 @@ fn state_encoder_hidden_layers_feed_the_trunk() {
     // Both branches of the ELU are exercised.
     assert!(h1.min().double_value(&[]) < 0.0 && h1.max().double_value(&[]) > 0.0);
     let h2 = elu(dense(&elu(h1), &e("hidden1.weight"), &e("hidden1.bias")));
-    let t = dense(&h2, &e("trunk.linear.weight"), &e("trunk.linear.bias"));
-    let want = layer_norm(&t, &e("trunk.ln.weight"), &e("trunk.ln.bias")).tanh();
-    let want = Vec::<f32>::try_from(want.view([-1])).unwrap();
     assert_eq!(got.len(), 12);
-    for (g, w) in got.iter().zip(&want) {
-        assert!((g - w).abs() < 1e-5, "{g} vs {w}");
-    }
+    assert_close(&got, &trunk_by_hand(&e, &h2), 1e-5);
     // The policy file lists them between the state and the trunk, with their widths.
     let d = policy_file::describe(&a, None);
     let enc = &d["architecture"]["encoder"];
@@ -520,6 +510,20 @@ fn state_encoder_hidden_layers_feed_the_trunk() {
     c.state_encoder_hidden = vec![8, 0];
     let e = Agent::new(&c, obs, 2, Device::Cpu, 1).err().unwrap();
     assert!(e.to_string().contains("positive"), "{e}");
+}
+
+/// The state trunk's output tanh(LN(W x + b)) over `x`, from the encoder's weights `e`.
+fn trunk_by_hand(e: &impl Fn(&str) -> Tensor, x: &Tensor) -> Vec<f32> {
+    let h = dense(x, &e("trunk.linear.weight"), &e("trunk.linear.bias"));
+    let t = layer_norm(&h, &e("trunk.ln.weight"), &e("trunk.ln.bias")).tanh();
+    Vec::<f32>::try_from(t.view([-1])).unwrap()
+}
+
+fn assert_close(got: &[f32], want: &[f32], tol: f32) {
+    assert_eq!(got.len(), want.len());
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() < tol, "{g} vs {w}");
+    }
 }
 
 /// Dense layer by hand from exported weights.
