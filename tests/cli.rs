@@ -1086,6 +1086,30 @@ fn compare_keeps_its_inputs() {
         let o = run(&["compare", r, "--at", at, "--out", out.to_str().unwrap()]);
         assert_exit(&o, 2, &["must be distinct and above 0"]);
     }
+    // A --baseline that names no compared setting is refused before anything is written.
+    let md = std::fs::read(out.join("compare.md")).unwrap();
+    let baseline = |name: &str| {
+        let args = ["compare", r, "--at", "1000", "--baseline", name];
+        run(&[&args[..], &["--out", out.to_str().unwrap()]].concat())
+    };
+    let o = baseline("pixels / default");
+    assert_exit(
+        &o,
+        2,
+        &["\"pixels / default\" is none of the compared settings: \"state / default\""],
+    );
+    assert_eq!(std::fs::read(&saved).unwrap(), before);
+    assert_eq!(std::fs::read(out.join("compare.md")).unwrap(), md);
+    // The baseline alone: nothing to judge against it, and the report says so.
+    let o = baseline("state / default");
+    assert_exit(
+        &o,
+        0,
+        &[
+            "### Against state / default at 1k env steps",
+            "No other setting",
+        ],
+    );
 }
 
 /// Every file under `dir` (relative path -> bytes), but the lock file, which holds the last

@@ -238,14 +238,18 @@ pub fn value_at(group: &RunGroup, step: u64) -> Option<stats::SeedScores> {
     let vals: Vec<f64> = group
         .runs
         .iter()
-        .filter_map(|(_, _, rows, _)| {
-            rows.iter()
-                .rev()
-                .find(|r| r.step <= step && r.step + step / 20 >= step)
-                .map(|r| r.mean)
-        })
+        .filter_map(|(_, _, rows, _)| score_at(rows, step))
         .collect();
     stats::SeedScores::of(vals)
+}
+
+/// One run's score at `step`: its last evaluation at or before `step` and at most `step / 20`
+/// before it; `None` without one.
+pub(super) fn score_at(rows: &[EvalRow], step: u64) -> Option<f64> {
+    rows.iter()
+        .rev()
+        .find(|r| r.step <= step && r.step + step / 20 >= step)
+        .map(|r| r.mean)
 }
 
 /// A comparison group's name: `obs / preset`, plus every agent or env setting that differs

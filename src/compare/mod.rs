@@ -6,6 +6,7 @@
 mod anchors;
 mod csv;
 mod group;
+mod judge;
 mod report;
 mod saved;
 #[cfg(test)]
@@ -13,6 +14,7 @@ mod tests;
 
 pub use anchors::{Anchor, AnchorSource, anchor_files, read_anchors};
 pub use group::{Comparison, RunGroup, expand_run_dirs, group_curve, group_label, value_at};
+pub use judge::{Judgement, PairedTask, Verdict};
 pub use report::{Report, step_label, write_report};
 pub use saved::{SavedRun, read_saved_runs};
 

@@ -27,12 +27,20 @@ impl Comparison {
     /// (a row per task, a column per setting and per published agent, and the IQM over tasks),
     /// then one table per task under a `### TASK` heading.
     pub fn markdown(&self, at: &[u64], anchors: &[Anchor]) -> String {
+        self.markdown_judged(at, anchors, "")
+    }
+
+    /// [`Comparison::markdown`] with `judged` (the markdown of
+    /// [`Comparison::judgement_markdown`], or nothing) after the overview tables, or before the
+    /// table of runs of one task.
+    pub fn markdown_judged(&self, at: &[u64], anchors: &[Anchor], judged: &str) -> String {
         let mut md = String::new();
         if self.tasks.len() > 1 {
             for &step in at {
                 md.push_str(&self.overview(step, anchors));
                 md.push('\n');
             }
+            md.push_str(judged);
             for task in &self.tasks {
                 md.push_str(&format!("### {task}\n\n"));
                 let groups: Vec<&RunGroup> =
@@ -43,6 +51,7 @@ impl Comparison {
         } else {
             let groups: Vec<&RunGroup> = self.groups.values().collect();
             let task = self.tasks.iter().next().map(String::as_str).unwrap_or("");
+            md.push_str(judged);
             md.push_str(&self.table(&groups, task, at, anchors, ""));
         }
         md.push_str(&format!(
@@ -316,14 +325,20 @@ pub fn step_label(step: u64) -> String {
 }
 
 /// Writes the plots (each task's curves beside the published ones of `anchors`),
-/// `compare.md` (scores at the steps of `at`) and `curves.csv` into `out`, creating it.
+/// `compare.md` (scores at the steps of `at`, and with a `baseline` setting every other
+/// setting judged against it) and `curves.csv` into `out`, creating it.
 pub fn write_report(
     cmp: &Comparison,
     at: &[u64],
     anchors: &[Anchor],
+    baseline: Option<&str>,
     out: &Path,
 ) -> Result<Report, CompareError> {
-    let md = cmp.markdown(at, anchors);
+    let judged = match baseline {
+        Some(b) => cmp.judgement_markdown(b, at)?,
+        None => String::new(),
+    };
+    let md = cmp.markdown_judged(at, anchors, &judged);
     if out.exists() && !out.is_dir() {
         return Err(CompareError::Input(format!(
             "--out {} is a file, not a directory",

@@ -322,6 +322,7 @@ fn compare_reads_values_at_steps_and_curves_by_hand() {
         runs: vec![root.clone()],
         at: vec![10_000, 100_000],
         anchor: vec![],
+        baseline: None,
         include: vec![],
         out: out.clone(),
     })
@@ -358,6 +359,7 @@ fn compare_reads_values_at_steps_and_curves_by_hand() {
         runs: vec![runs[3].clone()],
         at: vec![10_000, 100_000],
         anchor: vec![out.join("curves.csv")],
+        baseline: None,
         include: vec![],
         out: out2.clone(),
     })
@@ -437,6 +439,7 @@ fn anchors_of_a_folder_stand_beside_their_own_tasks() {
         runs: vec![root],
         at: vec![100_000],
         anchor: vec![anchors.clone()],
+        baseline: None,
         include: vec![],
         out: out.clone(),
     })
@@ -552,6 +555,7 @@ fn included_runs_join_their_groups() {
         runs,
         at: vec![50_000, 100_000],
         anchor: vec![],
+        baseline: None,
         include,
         out: out.to_path_buf(),
     };
@@ -767,4 +771,198 @@ fn included_runs_join_their_groups() {
         assert!(e.contains(what), "{text}: {e}");
     }
     assert!(read_saved_runs(&root.join("none.csv")).is_err());
+}
+
+/// One hand-made group: task, setting and (seed, score at 100k) per run.
+type GroupSpec<'a> = (&'a str, &'a str, &'a [(u64, f64)]);
+
+/// A comparison of hand-made groups (see [`GroupSpec`]).
+fn judged_comparison(groups: &[GroupSpec]) -> Comparison {
+    let row = |step, mean| crate::report::EvalRow {
+        step,
+        mean,
+        std: 0.0,
+        min: mean,
+        max: mean,
+        episodes: 10,
+        wall: 1.0,
+    };
+    let mut cmp = Comparison {
+        groups: BTreeMap::new(),
+        tasks: Default::default(),
+        saved: 0,
+    };
+    for (task, setting, seeds) in groups {
+        let label = format!("{task}: {setting}");
+        let runs = seeds
+            .iter()
+            .map(|&(seed, score)| {
+                let dir = PathBuf::from(format!("{task}_{setting}_seed{seed}"));
+                // Scored at 50k as well, at a tenth, so that a step picks its own rows.
+                let rows = vec![row(50_000, score / 10.0), row(100_000, score)];
+                (seed, dir, rows, None)
+            })
+            .collect();
+        cmp.tasks.insert(task.to_string());
+        cmp.groups.insert(
+            label.clone(),
+            RunGroup {
+                label,
+                task: task.to_string(),
+                setting: setting.to_string(),
+                runs,
+            },
+        );
+    }
+    cmp
+}
+
+#[test]
+fn a_setting_is_judged_against_the_baseline_on_paired_seeds() {
+    let base = "state / default";
+    let (good, bad, part) = ("state / good", "state / bad", "state / part");
+    let cmp = judged_comparison(&[
+        (
+            "cartpole_swingup",
+            base,
+            &[(1, 800.0), (2, 820.0), (3, 840.0)],
+        ),
+        ("walker_walk", base, &[(1, 200.0), (2, 300.0), (3, 400.0)]),
+        // Cartpole 10 lower (inside the spread of 20), walker 200 higher.
+        (
+            "cartpole_swingup",
+            good,
+            &[(1, 790.0), (2, 810.0), (3, 830.0)],
+        ),
+        ("walker_walk", good, &[(1, 400.0), (2, 500.0), (3, 600.0)]),
+        // Walker far higher, but cartpole 21 lower: beyond the spread of 20.
+        (
+            "cartpole_swingup",
+            bad,
+            &[(1, 779.0), (2, 799.0), (3, 819.0)],
+        ),
+        ("walker_walk", bad, &[(1, 900.0), (2, 900.0), (3, 900.0)]),
+        // Seeds 1 and 4 of cartpole only: seed 4 has no pair.
+        ("cartpole_swingup", part, &[(1, 700.0), (4, 900.0)]),
+    ]);
+    let j = cmp.judge(base, 100_000).unwrap();
+    let names: Vec<&str> = j.iter().map(|j| j.setting.as_str()).collect();
+    assert_eq!(names, [bad, good, part]);
+    let (bad_j, good_j, part_j) = (&j[0], &j[1], &j[2]);
+
+    assert_eq!(good_j.verdict, Verdict::Passes);
+    let cart = &good_j.tasks[0];
+    assert_eq!(cart.task, "cartpole_swingup");
+    assert_eq!(cart.seeds, [1, 2, 3]);
+    assert!((cart.delta() + 10.0).abs() < 1e-9);
+    assert!((cart.spread().unwrap() - 20.0).abs() < 1e-9);
+    assert!(!cart.drops_beyond_spread());
+    // The IQM pools the six runs and cuts one at each end.
+    let (iqm, (lo, hi)) = good_j.candidate_iqm.unwrap();
+    assert!((iqm - (500.0 + 600.0 + 790.0 + 810.0) / 4.0).abs() < 1e-9);
+    assert!(lo <= iqm && iqm <= hi);
+    let (b_iqm, _) = good_j.baseline_iqm.unwrap();
+    assert!((b_iqm - (300.0 + 400.0 + 800.0 + 820.0) / 4.0).abs() < 1e-9);
+
+    assert_eq!(
+        bad_j.verdict,
+        Verdict::Fails {
+            iqm_not_above: false,
+            tasks: vec!["cartpole_swingup".into()]
+        }
+    );
+    assert!(bad_j.tasks[0].drops_beyond_spread());
+
+    // One cartpole seed paired of the baseline's six runs; one seed has no spread.
+    assert_eq!(
+        part_j.verdict,
+        Verdict::Incomplete {
+            paired: 1,
+            runs: 6,
+            tasks: vec![]
+        }
+    );
+    assert_eq!(part_j.tasks.len(), 1);
+    assert_eq!(part_j.tasks[0].seeds, [1]);
+    assert_eq!(part_j.tasks[0].baseline_seeds, 3);
+    assert_eq!(part_j.tasks[0].spread(), None);
+    assert!(!part_j.tasks[0].drops_beyond_spread());
+
+    // At 50k every score is a tenth: the same verdicts, from the 50k rows.
+    let j50 = cmp.judge(base, 50_000).unwrap();
+    assert!((j50[1].tasks[0].delta() + 1.0).abs() < 1e-9);
+    assert_eq!(j50[1].verdict, Verdict::Passes);
+
+    let md = cmp.judgement_markdown(base, &[100_000]).unwrap();
+    assert!(
+        md.contains("### Against state / default at 100k env steps"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| state / good | -10 (3 seeds, spread 20) | +200 (3 seeds, spread 100) |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| state / bad | **-21 (3 seeds, spread 20)** |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("fails: below the spread on cartpole_swingup |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| state / part | -100 (1 seed, no spread) | - |"),
+        "{md}"
+    );
+    assert!(md.contains("not judged: 1 of 6 runs paired |"), "{md}");
+    assert!(md.contains("| passes |"), "{md}");
+    // The report puts the judgement after the overview, before the per-task tables.
+    let full = cmp.markdown_judged(&[100_000], &[], &md);
+    let (o, a, t) = (
+        full.find("### Return at 100k").unwrap(),
+        full.find("### Against").unwrap(),
+        full.find("### cartpole_swingup").unwrap(),
+    );
+    assert!(o < a && a < t, "{full}");
+}
+
+#[test]
+fn a_setting_below_on_the_iqm_fails_and_bad_baselines_are_refused() {
+    let base = "state / default";
+    let cmp = judged_comparison(&[
+        ("cartpole_swingup", base, &[(1, 800.0), (2, 900.0)]),
+        ("cartpole_swingup", "state / low", &[(1, 760.0), (2, 860.0)]),
+    ]);
+    let j = cmp.judge(base, 100_000).unwrap();
+    // 40 lower, inside the spread of 71, but the IQM is not above.
+    assert_eq!(
+        j[0].verdict,
+        Verdict::Fails {
+            iqm_not_above: true,
+            tasks: vec![]
+        }
+    );
+    let md = cmp.judgement_markdown(base, &[100_000]).unwrap();
+    assert!(md.contains("| fails: IQM not above |"), "{md}");
+
+    let e = cmp
+        .judge("state / nothing", 100_000)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("\"state / nothing\" is none of the compared settings")
+            && e.contains("\"state / default\", \"state / low\""),
+        "{e}"
+    );
+    // A seed run twice in one group leaves the pairing ambiguous.
+    let mut twice = cmp.clone();
+    let g = twice
+        .groups
+        .get_mut("cartpole_swingup: state / low")
+        .unwrap();
+    let mut again = g.runs[0].clone();
+    again.1 = PathBuf::from("elsewhere");
+    g.runs.push(again);
+    let e = twice.judge(base, 100_000).unwrap_err().to_string();
+    assert!(e.contains("has seed 1 twice"), "{e}");
 }
