@@ -7,7 +7,8 @@
 # earlier whose run directories are not among these stay in the report, from the saved
 # curves.csv. The saved curves.csv keeps only the candidates' rows, so that a report that
 # includes it beside results/tasks/curves.csv counts the default's runs once.
-# BIN=path/to/ddpg-pixels picks the binary (default target/release/ddpg-pixels).
+# BIN=path/to/ddpg-pixels picks the binary (default target/release/ddpg-pixels). The report
+# judges every candidate against the state default (`compare --baseline "state / default"`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ $# -gt 0 ] || { echo "usage: $0 RUN_FOLDER..." >&2; exit 2; }
@@ -73,7 +74,8 @@ if [ -f "$OUT/curves.csv" ]; then
   include+=(--include "$tmp/saved.csv")
 fi
 mkdir -p "$OUT"
-"$BIN" compare "${runs[@]}" "${include[@]}" --include results/tasks/curves.csv --out "$tmp/report"
+"$BIN" compare "${runs[@]}" "${include[@]}" --include results/tasks/curves.csv \
+  --baseline "state / default" --out "$tmp/report"
 csv_rows candidates "$tmp/report/curves.csv" "$tmp/candidates.csv"
 rm -f "$OUT"/compare*.png
 cp "$tmp/report/compare.md" "$tmp/report"/compare*.png "$OUT/"
