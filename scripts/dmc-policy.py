@@ -119,12 +119,14 @@ class Policy:
             elif self.arch["encoder"]["trunk"] is not None:
                 x = self._trunk(x, self.arch["encoder"]["trunk"])
         else:
-            x = obs.astype(np.float32)
+            x = s = obs.astype(np.float32)
             if self.arch["encoder"].get("trunk") is not None:
                 for h in self.arch["encoder"].get("hidden", []):
                     x = self._linear(x, h)
                     x = np.where(x > 0, x, np.expm1(np.minimum(x, 0)))  # ELU
                 x = self._trunk(x, self.arch["encoder"]["trunk"])
+                if self.arch["encoder"].get("concat_state"):
+                    x = np.concatenate([x, s])
         for h in self.arch["actor"]["hidden"]:
             x = np.maximum(self._linear(x, h), 0)
         return np.tanh(self._linear(x, self.arch["actor"]["output"]))

@@ -512,6 +512,79 @@ fn state_encoder_hidden_layers_feed_the_trunk() {
     assert!(e.to_string().contains("positive"), "{e}");
 }
 
+/// With `state_trunk_concat` the features are the trunk's output, then the state: the heads
+/// and the actor read trunk_dim + dim numbers, the gradients route as with the trunk alone,
+/// and the policy file says so.
+#[test]
+fn state_trunk_concat_sets_the_state_beside_the_trunk() {
+    threads();
+    let mut c = state_trunk_cfg(6);
+    c.hidden = vec![16, 16];
+    c.state_trunk_concat = true;
+    let obs = ObsSpec::State { dim: 5 };
+    let mut a = Agent::new(&c, obs, 2, Device::Cpu, 3).unwrap();
+    // The encoder's parameters are the trunk's alone; the heads read 6 + 5.
+    assert_eq!(
+        layout_of(&a, "encoder"),
+        layout_of(
+            &Agent::new(&state_trunk_cfg(6), obs, 2, Device::Cpu, 3).unwrap(),
+            "encoder"
+        )
+    );
+    assert_eq!(layout_of(&a, "critic")[0].1, vec![16, 11]);
+    assert_eq!(layout_of(&a, "actor")[0].1, vec![16, 11]);
+    check_routing(&c, obs);
+    let mut rng = AgentRng::new(4);
+    for _ in 0..3 {
+        a.update(&random_batch(&mut rng, obs, 2, 8), 0).unwrap();
+    }
+    let s = [0.5f32, -1.5, 2.0, 0.25, -3.0, 0.3, 0.0, 4.0, -2.5, 1.0];
+    let got = a.features(ObsRef::State(&s)).unwrap();
+    let e = params_of(&a, "encoder", false);
+    let t = trunk_by_hand(&e, &Tensor::from_slice(&s).view([2, 5]));
+    let want: Vec<f32> = (0..2)
+        .flat_map(|i| t[i * 6..(i + 1) * 6].iter().chain(&s[i * 5..(i + 1) * 5]))
+        .copied()
+        .collect();
+    assert_eq!(got.len(), 22);
+    assert_close(&got, &want, 1e-6);
+    // With ELU layers too, the state beside the trunk is the state itself, not their output.
+    let mut elu = c.clone();
+    elu.state_encoder_hidden = vec![8];
+    let b = Agent::new(&elu, obs, 2, Device::Cpu, 3).unwrap();
+    let f = b.features(ObsRef::State(&s)).unwrap();
+    assert_eq!(&f[6..11], &s[..5]);
+    assert_eq!(&f[17..22], &s[5..]);
+    // The policy file: the flag and the features' width, both ways.
+    let d = policy_file::describe(&a, None);
+    let enc = &d["architecture"]["encoder"];
+    assert_eq!(
+        (&enc["concat_state"], &enc["out"]),
+        (&serde_json::json!(true), &serde_json::json!(11))
+    );
+    assert_eq!(d["architecture"]["actor"]["hidden"][0]["in"], 11);
+    let plain = Agent::new(&state_trunk_cfg(6), obs, 2, Device::Cpu, 3).unwrap();
+    let d = policy_file::describe(&plain, None);
+    let enc = &d["architecture"]["encoder"];
+    assert_eq!(
+        (&enc["concat_state"], &enc["out"]),
+        (&serde_json::json!(false), &serde_json::json!(6))
+    );
+    // The trunk's and the concatenated agent's descriptions differ, so one's files are
+    // refused for the other.
+    assert!(
+        !policy_file::description_differences(
+            &policy_file::describe(&a, None),
+            &policy_file::describe(&plain, None)
+        )
+        .is_empty()
+    );
+    // It sets the state beside the trunk, so it needs the trunk.
+    c.state_trunk = false;
+    let e = Agent::new(&c, obs, 2, Device::Cpu, 1).err().unwrap();
+    assert!(e.to_string().contains("state_trunk_concat"), "{e}");
+}
+
 /// The state trunk's output tanh(LN(W x + b)) over `x`, from the encoder's weights `e`.
 fn trunk_by_hand(e: &impl Fn(&str) -> Tensor, x: &Tensor) -> Vec<f32> {
     let h = dense(x, &e("trunk.linear.weight"), &e("trunk.linear.bias"));
@@ -896,6 +969,16 @@ fn state_agent_learns_point_mass_through_elu_layers_and_the_trunk() {
     });
 }
 
+/// With the state beside the trunk's output (`state_trunk_concat`) it learns it too.
+#[test]
+fn state_agent_learns_point_mass_with_the_state_beside_the_trunk() {
+    point_mass_with(Precision::Fp32, "the state beside the trunk", |c| {
+        c.state_trunk = true;
+        c.trunk_dim = 16;
+        c.state_trunk_concat = true;
+    });
+}
+
 fn point_mass(precision: Precision) {
     point_mass_with(precision, "the default", |_| {});
 }
@@ -1189,6 +1272,8 @@ fn checkpoint_roundtrip_is_bit_identical() {
     trunk.hidden = vec![16, 16];
     roundtrip(&trunk, ObsSpec::State { dim: 5 });
     trunk.state_encoder_hidden = vec![12, 10];
+    roundtrip(&trunk, ObsSpec::State { dim: 5 });
+    trunk.state_trunk_concat = true;
     roundtrip(&trunk, ObsSpec::State { dim: 5 });
 }
 

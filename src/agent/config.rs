@@ -181,6 +181,12 @@ pub struct AgentConfig {
     /// for pixels. Missing from a config file = empty.
     #[serde(default)]
     pub state_encoder_hidden: Vec<usize>,
+    /// State with `state_trunk`: the features are the trunk's output and, beside it, the
+    /// (normalised) state itself, so that the heads and the actor read both (TD7's actor and
+    /// critic read the state beside its embedding). `false`: the trunk's output alone. Needs
+    /// `state_trunk`; ignored for pixels. Missing from a config file = off.
+    #[serde(default)]
+    pub state_trunk_concat: bool,
     /// Pixel value range inside the encoder.
     pub pixel_range: PixelRange,
     /// Run the conv encoder in channels-last (NHWC) memory layout, which oneDNN prefers on CPU
@@ -365,6 +371,7 @@ impl AgentConfig {
             actor_trunk: false,
             state_trunk: false,
             state_encoder_hidden: vec![],
+            state_trunk_concat: false,
             pixel_range: PixelRange::ZeroOne,
             channels_last: true,
             final_layer_init: if pixels { 3e-4 } else { 3e-3 },
@@ -421,6 +428,7 @@ impl AgentConfig {
             actor_trunk: false,
             state_trunk: false,
             state_encoder_hidden: vec![],
+            state_trunk_concat: false,
             pixel_range: PixelRange::Centered,
             channels_last: true,
             final_layer_init: 0.0,
@@ -477,6 +485,12 @@ impl AgentConfig {
         } else {
             &[]
         }
+    }
+
+    /// Whether the state encoder's features carry the state beside the trunk's output:
+    /// `state_trunk_concat` with `state_trunk`.
+    pub fn state_features_concat(&self) -> bool {
+        self.state_trunk && self.state_trunk_concat
     }
 
     /// The soft update rate of a parameter group's target (the names of `Agent::groups`):
@@ -585,6 +599,12 @@ impl AgentConfig {
         if !self.state_encoder_hidden.is_empty() && !self.state_trunk {
             return bad(
                 "state_encoder_hidden needs state_trunk = true: its layers feed the state trunk"
+                    .into(),
+            );
+        }
+        if self.state_trunk_concat && !self.state_trunk {
+            return bad(
+                "state_trunk_concat needs state_trunk = true: it sets the state beside the trunk's output"
                     .into(),
             );
         }

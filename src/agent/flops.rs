@@ -44,7 +44,12 @@ pub fn macs(cfg: &AgentConfig, obs: ObsSpec, action_dim: usize) -> Macs {
                 total += d * w;
                 d = w;
             }
-            (total, dim as f64 * widths[0], t, 0.0)
+            let feat = if cfg.state_features_concat() {
+                t + dim as f64
+            } else {
+                t
+            };
+            (total, dim as f64 * widths[0], feat, 0.0)
         }
         ObsSpec::State { dim } => (0.0, 0.0, dim as f64, 0.0),
         ObsSpec::Pixels {
@@ -220,5 +225,12 @@ mod tests {
         let m2 = macs(&c, ObsSpec::State { dim: 5 }, 2);
         assert_eq!((m2.encoder, m2.first_conv), (20.0 + 12.0 + 30.0, 20.0));
         assert_eq!((m2.actor, m2.critic_head), (m.actor, m.critic_head));
+        // The state beside the trunk's output: the heads read 10 + 5 features, the encoder's
+        // work is the same.
+        c.state_trunk_concat = true;
+        let m3 = macs(&c, ObsSpec::State { dim: 5 }, 2);
+        assert_eq!((m3.encoder, m3.first_conv), (m2.encoder, m2.first_conv));
+        assert_eq!(m3.actor, 120.0 + 48.0 + 12.0);
+        assert_eq!(m3.critic_head, 120.0 + 60.0 + 6.0);
     }
 }

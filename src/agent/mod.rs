@@ -474,7 +474,8 @@ impl Agent {
 
     /// The critic encoder's output for a batch of `n` observations, evaluation mode, as
     /// `n * feature_dim` fp32 numbers: the trunk's output, the flattened conv features without
-    /// a trunk, the state vector (after its batch norm) for state.
+    /// a trunk, the state vector (after its batch norm) for state, or its trunk's output (then the
+    /// state, with `state_trunk_concat`).
     pub fn features(&self, obs: ObsRef) -> Result<Vec<f32>, AgentError> {
         let n = self.obs_count(obs, "features")?;
         let x = self.obs_tensor(obs, n)?;

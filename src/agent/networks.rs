@@ -201,7 +201,8 @@ pub enum Encoder {
         in_shape: [i64; 3],
     },
     /// The state vector, optionally batch-normalised (paper), optionally through ELU layers
-    /// (`state_encoder_hidden`) and the Linear+LayerNorm+tanh trunk (`state_trunk`).
+    /// (`state_encoder_hidden`) and the Linear+LayerNorm+tanh trunk (`state_trunk`), whose
+    /// output may have the state beside it (`state_trunk_concat`).
     State {
         /// Input batch norm.
         bn: Option<Bn>,
@@ -210,9 +211,12 @@ pub enum Encoder {
         /// The trunk over the (normalised) state or the last ELU layer's output; `None`: the
         /// state is the features.
         trunk: Option<Trunk>,
+        /// The features are the trunk's output with the (normalised) state beside it.
+        concat: bool,
         /// State width.
         dim: i64,
-        /// Feature width out of the encoder: `dim`, or the trunk's width.
+        /// Feature width out of the encoder: `dim`, or the trunk's width (plus `dim` with
+        /// `concat`).
         out_dim: i64,
     },
 }
@@ -230,13 +234,15 @@ impl Encoder {
                     hidden.push(lin(b, &format!("hidden{i}"), d, h as i64, None));
                     d = h as i64;
                 }
-                let (trunk, out_dim) = Trunk::optional(b, d, cfg.state_trunk_width());
+                let (trunk, trunk_out) = Trunk::optional(b, d, cfg.state_trunk_width());
+                let concat = cfg.state_features_concat() && trunk.is_some();
                 Encoder::State {
                     bn,
                     hidden,
                     trunk,
+                    concat,
                     dim,
-                    out_dim,
+                    out_dim: if concat { trunk_out + dim } else { trunk_out },
                 }
             }
             ObsSpec::Pixels {
@@ -339,7 +345,11 @@ impl Encoder {
     pub fn forward_both(&self, ps: &ParamSet, x: &Tensor, train: bool) -> (Tensor, Tensor) {
         match self {
             Encoder::State {
-                bn, hidden, trunk, ..
+                bn,
+                hidden,
+                trunk,
+                concat,
+                ..
             } => {
                 let s = match bn {
                     Some(n) => apply_bn(ps, *n, x, train),
@@ -352,6 +362,11 @@ impl Encoder {
                 match trunk {
                     Some(t) => {
                         let f = t.forward(ps, &h, Kind::Float);
+                        let f = if *concat {
+                            Tensor::cat(&[&f, &s], 1)
+                        } else {
+                            f
+                        };
                         (s, f)
                     }
                     None => (s.shallow_clone(), s),

@@ -220,6 +220,8 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
                 "hidden": hidden,
                 "trunk": (cfg.state_trunk_width() > 0)
                     .then(|| trunk_json(d, cfg.state_trunk_width(), "encoder.")),
+                "concat_state": cfg.state_features_concat(),
+                "out": enc.out_dim(),
             })
         }
     };
@@ -229,6 +231,8 @@ pub fn describe(agent: &Agent, env: Option<&EnvInfo>) -> serde_json::Value {
         "the encoder's trunk output"
     } else if agent.obs.is_pixels() {
         "the encoder's conv features (flattened)"
+    } else if cfg.state_features_concat() {
+        "the encoder's trunk output, then the state vector (the encoder's features)"
     } else if !cfg.state_encoder_widths().is_empty() {
         "the encoder's trunk output over its ELU layers over the state vector"
     } else if cfg.state_trunk_width() > 0 {
