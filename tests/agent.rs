@@ -467,12 +467,8 @@ fn state_encoder_hidden_layers_feed_the_trunk() {
     assert_eq!(layout_of(&a, "encoder"), shapes);
     assert_eq!(layout_of(&a, "critic")[0].1, vec![16, 6]);
     check_routing(&c, obs);
-    let mut rng = AgentRng::new(4);
-    for _ in 0..3 {
-        a.update(&random_batch(&mut rng, obs, 2, 8), 0).unwrap();
-    }
-    let s = [0.5f32, -1.5, 2.0, 0.25, -3.0, 0.3, 0.0, 4.0, -2.5, 1.0];
-    let got = a.features(ObsRef::State(&s)).unwrap();
+    let s = TWO_STATES;
+    let got = features_after_updates(&mut a, obs);
     let e = params_of(&a, "encoder", false);
     let elu = |x: Tensor| x.clamp_min(0.0) + (x.clamp_max(0.0).exp() - 1.0);
     let x = Tensor::from_slice(&s).view([2, 5]);
@@ -534,12 +530,8 @@ fn state_trunk_concat_sets_the_state_beside_the_trunk() {
     assert_eq!(layout_of(&a, "critic")[0].1, vec![16, 11]);
     assert_eq!(layout_of(&a, "actor")[0].1, vec![16, 11]);
     check_routing(&c, obs);
-    let mut rng = AgentRng::new(4);
-    for _ in 0..3 {
-        a.update(&random_batch(&mut rng, obs, 2, 8), 0).unwrap();
-    }
-    let s = [0.5f32, -1.5, 2.0, 0.25, -3.0, 0.3, 0.0, 4.0, -2.5, 1.0];
-    let got = a.features(ObsRef::State(&s)).unwrap();
+    let s = TWO_STATES;
+    let got = features_after_updates(&mut a, obs);
     let e = params_of(&a, "encoder", false);
     let t = trunk_by_hand(&e, &Tensor::from_slice(&s).view([2, 5]));
     let want: Vec<f32> = (0..2)
@@ -583,6 +575,18 @@ fn state_trunk_concat_sets_the_state_beside_the_trunk() {
     c.state_trunk = false;
     let e = Agent::new(&c, obs, 2, Device::Cpu, 1).err().unwrap();
     assert!(e.to_string().contains("state_trunk_concat"), "{e}");
+}
+
+/// Two states of 5 numbers, with entries of both signs and several scales.
+const TWO_STATES: [f32; 10] = [0.5, -1.5, 2.0, 0.25, -3.0, 0.3, 0.0, 4.0, -2.5, 1.0];
+
+/// `a`'s features of [`TWO_STATES`] after three updates on random batches of `obs`.
+fn features_after_updates(a: &mut Agent, obs: ObsSpec) -> Vec<f32> {
+    let mut rng = AgentRng::new(4);
+    for _ in 0..3 {
+        a.update(&random_batch(&mut rng, obs, 2, 8), 0).unwrap();
+    }
+    a.features(ObsRef::State(&TWO_STATES)).unwrap()
 }
 
 /// The state trunk's output tanh(LN(W x + b)) over `x`, from the encoder's weights `e`.
