@@ -469,7 +469,7 @@ pub struct CompareArgs {
     /// Curves to report and plot beside ours: a CSV of published curves (columns agent, frame, episode_reward, optionally task and seed), the curves.csv of an earlier compare (a saved result, e.g. results/curves.csv), or a folder of such CSVs, e.g. results/anchors/. Repeatable. A CSV with a task column stands beside that task's runs only.
     #[arg(long)]
     pub anchor: Vec<PathBuf>,
-    /// A setting to judge the others against, as the tables name it (e.g. "state / default"): per task, each setting's mean minus its mean over the seeds both ran, beside its sample std over those seeds, and the IQM over all the paired runs; a setting passes when every run of the baseline has its pair, the IQM is above the baseline's over the same runs and no task falls below by more than the spread.
+    /// A setting to judge the others against, as the tables name it (e.g. "state / default"): per task, each setting's mean minus the baseline's over the seeds both ran, beside the baseline's sample std over those seeds, and the IQM over all the paired runs; a setting passes when every run of the baseline has its pair, the IQM is above the baseline's over the same runs and no task falls below by more than the spread.
     #[arg(long)]
     pub baseline: Option<String>,
     /// Where to write compare.md, curves.csv (per seed: env step, eval return) and the plots: compare.png, or compare_TASK.png per task for runs of several tasks.
