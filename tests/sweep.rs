@@ -81,13 +81,16 @@ fn local_sweep_runs_skips_and_lists() {
     let o = run(&["sweep", &spec, "--jobs", "2"]);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
     assert_eq!(text(&o).matches("complete").count(), 4, "{}", text(&o));
+    // The listing says how far each run got and its last evaluation.
     let o = run(&["sweep", &spec, "--list"]);
-    assert_eq!(
-        String::from_utf8_lossy(&o.stdout)
-            .matches("complete")
-            .count(),
-        4
-    );
+    let list = String::from_utf8_lossy(&o.stdout).to_string();
+    assert_eq!(list.lines().count(), 4, "{list}");
+    for (line, name) in list.lines().zip(&names) {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(words[1..4], ["complete", name, "1000"], "{list}");
+        assert!(line.contains(" 1000 of 1000 env steps, eval "), "{list}");
+        assert!(line.ends_with(" at 1000"), "{list}");
+    }
 }
 
 #[test]

@@ -67,7 +67,7 @@ pub use grid::{RunSpec, expand, train_args};
 pub use pool::{SweepReport, run_index, run_local};
 pub use slurm::{SlurmOptions, slurm_script};
 pub use spec::{SweepSpec, parse_spec};
-pub use status::{RunStatus, check_existing, status};
+pub use status::{RunProgress, RunStatus, check_existing, progress, status};
 
 use crate::train::config::MAX_THREADS;
 use grid::resume_args;
@@ -121,11 +121,12 @@ pub struct SweepArgs {
     /// libtorch threads per run, over the spec's `threads`.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Print each run's index, status and name, and exit.
+    /// Print each run's index, status (complete, resumable, new, or training while a process
+    /// trains it), name, the env steps it reached and its latest evaluation, and exit.
     #[arg(long, conflicts_with = "slurm")]
     pub list: bool,
     /// Print the exact `ddpg-pixels` command of each run (`train ...`, `train --resume ...` for a
-    /// stopped one, a comment for a complete one), and exit.
+    /// stopped one, a comment for a complete one or one a process trains now), and exit.
     #[arg(long, conflicts_with_all = ["slurm", "list", "index"])]
     pub dry_run: bool,
     /// Write a Slurm job-array script (sbatch) for the sweep to OUT/sweep.sbatch and print it,
@@ -176,13 +177,17 @@ pub fn run(args: &SweepArgs) -> Result<(), SweepError> {
     };
     check_existing(&spec, &checked).map_err(|e| e.context(&label))?;
     if args.list {
+        let width = runs.iter().map(|r| r.name.len()).max().unwrap_or(0);
         for r in &runs {
-            println!(
-                "{:>4}  {:<9}  {}",
+            let p = progress(r, spec.steps);
+            let line = format!(
+                "{:>4}  {:<9}  {:<width$}  {}",
                 r.index,
-                status(r, spec.steps).as_str(),
-                r.name
+                p.word(),
+                r.name,
+                p.describe()
             );
+            println!("{}", line.trim_end());
         }
         return Ok(());
     }
@@ -195,6 +200,13 @@ pub fn run(args: &SweepArgs) -> Result<(), SweepError> {
             let words = match status(r, spec.steps) {
                 RunStatus::Complete => {
                     println!("# {} {}: complete, skipped", r.index, r.name);
+                    continue;
+                }
+                _ if crate::train::rundir::in_use(&r.dir) => {
+                    println!(
+                        "# {} {}: another process is training it, skipped",
+                        r.index, r.name
+                    );
                     continue;
                 }
                 RunStatus::Resumable => resume_args(r, &spec),

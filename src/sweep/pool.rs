@@ -27,8 +27,8 @@ pub(super) const TOTALS_EVERY: Duration = Duration::from_secs(30);
 /// What a local sweep did.
 #[derive(Debug, Clone, Default)]
 pub struct SweepReport {
-    /// Per run, in order: name; status (`done`, `skipped`, `failed: ...`, `interrupted`, or
-    /// `not started` after an interrupt); the final evaluation return (`final_eval` of its
+    /// Per run, in order: name; status (`done`, `skipped`, `skipped: training in another
+    /// process`, `failed: ...`, `interrupted`, or `not started` after an interrupt); the final evaluation return (`final_eval` of its
     /// `summary.json`); wall-clock seconds (the summary's `wall_seconds`, else as measured
     /// here).
     pub rows: Vec<(String, String, Option<f64>, Option<f64>)>,
@@ -168,7 +168,8 @@ pub(super) fn tag(pos: usize, n: usize, what: &str) -> String {
 }
 
 /// Run a sweep on this machine, `jobs` runs at a time, each a child process `exe train ...`
-/// with its output appended to `DIR/sweep.log`: complete runs are skipped, resumable ones
+/// with its output appended to `DIR/sweep.log`: complete runs are skipped, and so are runs
+/// another process is training now (their run directory is locked); resumable ones are
 /// resumed, new ones started. Each run gets `spec.threads` libtorch threads, else the
 /// available cores divided by `jobs` (at least 1). A failed run is reported and the others go
 /// on. On Ctrl-C or SIGTERM, SIGINT is forwarded to the running children (each saves a
@@ -251,6 +252,20 @@ pub(super) fn run_pool(
                 let (eval, wall) = read_summary(&run.dir);
                 rows[pos] = Some((run.name.clone(), "skipped".into(), eval, wall));
                 done += 1;
+                continue;
+            }
+            if crate::train::rundir::in_use(&run.dir) {
+                eprintln!(
+                    "{} {}: another process is training it",
+                    tag(pos, n, "skip"),
+                    run.name
+                );
+                rows[pos] = Some((
+                    run.name.clone(),
+                    "skipped: training in another process".into(),
+                    None,
+                    None,
+                ));
                 continue;
             }
             let (args, what) = if st == RunStatus::Resumable {

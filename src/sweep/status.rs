@@ -55,6 +55,92 @@ pub fn status(run: &RunSpec, steps: Option<u64>) -> RunStatus {
     }
 }
 
+/// Where a run stands for `sweep --list`: its status, whether a process trains it now, the
+/// env steps it reached and is going to, and its latest evaluation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunProgress {
+    /// Complete, resumable or new, as [`status`] reads it.
+    pub status: RunStatus,
+    /// A process holds the run directory's lock: it is training there now.
+    pub training: bool,
+    /// Env steps reached: the last metrics row's while it trains, else the summary's (a
+    /// complete run) or the latest checkpoint's (a resumable one).
+    pub step: Option<u64>,
+    /// The env steps the run goes to: the spec's, else the run's own.
+    pub steps: Option<u64>,
+    /// The latest evaluation: its env step and mean return.
+    pub eval: Option<(u64, f64)>,
+}
+
+impl RunProgress {
+    /// The status word: `training` for a run a process trains now (unless complete), else
+    /// [`RunStatus::as_str`].
+    pub fn word(&self) -> &'static str {
+        if self.training && self.status != RunStatus::Complete {
+            "training"
+        } else {
+            self.status.as_str()
+        }
+    }
+
+    /// What it reached, in words: `40000 of 100000 env steps, eval 612 at 40000`; empty for
+    /// a run that has not started.
+    pub fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        match (self.step, self.steps) {
+            (Some(at), Some(of)) => parts.push(format!("{at} of {of} env steps")),
+            (Some(at), None) => parts.push(format!("{at} env steps")),
+            _ => {}
+        }
+        if let Some((at, mean)) = self.eval {
+            parts.push(format!("eval {mean:.0} at {at}"));
+        }
+        parts.join(", ")
+    }
+}
+
+/// Reads where `run` stands (see [`RunProgress`]); `steps` is the spec's, as for [`status`].
+pub fn progress(run: &RunSpec, steps: Option<u64>) -> RunProgress {
+    let st = status(run, steps);
+    let dir = RunDir::unlocked(&run.dir);
+    let training = crate::train::rundir::in_use(&run.dir);
+    let latest = dir.latest();
+    let (saved, going_to) = latest.as_ref().map_or((None, None), |ck| ck.progress());
+    let jsonl = dir.metrics().jsonl;
+    let step = if training {
+        last_metrics_step(&jsonl).or(saved)
+    } else {
+        match st {
+            RunStatus::Complete => dir.finished_steps().or(saved),
+            RunStatus::Resumable => saved,
+            RunStatus::New => None,
+        }
+    };
+    let eval = match st {
+        RunStatus::New if !training => None,
+        _ => crate::report::metrics::read_eval_rows(&jsonl)
+            .ok()
+            .and_then(|rows| rows.last().map(|r| (r.step, r.mean))),
+    };
+    RunProgress {
+        status: st,
+        training,
+        step,
+        steps: steps.or(going_to).or_else(|| dir.finished_steps()),
+        eval,
+    }
+}
+
+/// The env step of the last row of a metrics JSON-lines file that reads as one.
+fn last_metrics_step(jsonl: &std::path::Path) -> Option<u64> {
+    let text = std::fs::read_to_string(jsonl).ok()?;
+    text.lines().rev().find_map(|l| {
+        serde_json::from_str::<serde_json::Value>(l)
+            .ok()
+            .and_then(|v| v.get("step").and_then(|s| s.as_u64()))
+    })
+}
+
 /// The settings a run of the sweep trains with, as `train_args` starts it (threads and steps
 /// aside).
 pub(super) fn planned_config(run: &RunSpec, spec: &SweepSpec) -> Result<TrainConfig, String> {

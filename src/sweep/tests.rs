@@ -362,6 +362,107 @@ fn status_reads_the_run_directory() {
     assert_eq!(status(&run, Some(5000)), RunStatus::Resumable);
 }
 
+/// What `--list` says of a run: the status word (`training` while its lock is held), the env
+/// steps reached (the last metrics row while it trains, the checkpoint's when stopped, the
+/// summary's when complete) of the spec's total, and the latest evaluation.
+#[test]
+fn progress_reads_the_steps_and_the_latest_evaluation() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = RunSpec {
+        index: 0,
+        name: "r".into(),
+        dir: tmp.path().join("r"),
+        task: "cartpole_swingup".into(),
+        obs: ObsMode::State,
+        seed: 1,
+        sets: Vec::new(),
+    };
+    let p = progress(&run, Some(4000));
+    assert_eq!((p.word(), p.describe().as_str()), ("new", ""));
+    fs::create_dir_all(&run.dir).unwrap();
+    let dir = RunDir::unlocked(&run.dir);
+    let eval = |step: u64, mean: f64| {
+        format!(
+            r#"{{"kind":"eval","step":{step},"mean":{mean},"std":0.0,"min":0.0,"max":1.0,"episodes":1,"wall":1.0}}"#
+        )
+    };
+    let train = |step: u64| format!(r#"{{"kind":"train","step":{step},"episode":0}}"#);
+    let rows = [
+        train(1000),
+        eval(1000, 12.4),
+        train(2000),
+        eval(2000, 611.6),
+    ];
+    fs::write(
+        dir.metrics().jsonl,
+        rows.join("\n") + "\n" + &train(3000) + "\n",
+    )
+    .unwrap();
+    let held = RunDir::claim(&run.dir, true).unwrap();
+    let p = progress(&run, Some(4000));
+    assert!(p.training);
+    assert_eq!(p.word(), "training");
+    assert_eq!(p.describe(), "3000 of 4000 env steps, eval 612 at 2000");
+    drop(held);
+    // A child that another test forks at this moment holds a copy of the lock's descriptor
+    // until it execs: the lock is free once no such copy is left.
+    let t = Instant::now();
+    while crate::train::rundir::in_use(&run.dir) {
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "the lock outlived its RunDir"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Stopped with metrics past its checkpoint (a resume drops those rows): the checkpoint's
+    // step is where it stands.
+    let latest = dir.checkpoint(Checkpoint::Latest);
+    fs::create_dir_all(&latest.path).unwrap();
+    fs::write(latest.trainer(), r#"{"step": 2000, "steps": 4000}"#).unwrap();
+    let p = progress(&run, None);
+    assert_eq!(p.word(), "resumable");
+    assert_eq!(p.describe(), "2000 of 4000 env steps, eval 612 at 2000");
+    assert_eq!(
+        progress(&run, Some(6000)).describe(),
+        "2000 of 6000 env steps, eval 612 at 2000"
+    );
+    fs::write(dir.summary_file(), r#"{"steps": 4000}"#).unwrap();
+    fs::write(latest.trainer(), r#"{"step": 4000, "steps": 4000}"#).unwrap();
+    fs::write(
+        dir.metrics().jsonl,
+        rows.join("\n") + "\n" + &eval(4000, 845.0),
+    )
+    .unwrap();
+    let p = progress(&run, Some(4000));
+    assert_eq!(p.word(), "complete");
+    assert_eq!(p.describe(), "4000 of 4000 env steps, eval 845 at 4000");
+}
+
+/// A local sweep skips a run that another process is training (its lock held) and starts the
+/// others.
+#[test]
+fn local_runs_skip_a_run_another_process_trains() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fake = script(tmp.path(), "fake-train.sh", "echo \"args: $*\"\nexit 0\n");
+    let spec = parse_spec(
+        "tasks = [\"cartpole_swingup\"]\nseeds = [1, 2]\nobs = [\"state\"]\n\
+         out = \"runs\"\nsteps = 10\nthreads = 1\n",
+        tmp.path(),
+    )
+    .unwrap();
+    let runs = expand(&spec).unwrap();
+    fs::create_dir_all(&runs[0].dir).unwrap();
+    let held = RunDir::claim(&runs[0].dir, true).unwrap();
+    let signals = AtomicUsize::new(0);
+    let report = run_pool(&spec, &runs, 2, &fake, &signals).unwrap();
+    drop(held);
+    assert_eq!(report.failed, 0);
+    assert_eq!(report.rows[0].1, "skipped: training in another process");
+    assert_eq!(report.rows[1].1, "done");
+    assert!(!runs[0].dir.join(LOG_FILE).exists());
+    assert!(runs[1].dir.join(LOG_FILE).exists());
+}
+
 /// Existing run directories that the spec does not describe (other settings), or that
 /// trained without leaving a checkpoint, stop the sweep with a list of them; a run that
 /// differs only in threads or steps, or that never started, does not.
