@@ -306,18 +306,23 @@ fn slurm_script_is_an_array_of_index_runs() {
     assert_eq!(sh_quote("/a b/it's"), "'/a b/it'\\''s'");
 }
 
-#[test]
-fn status_reads_the_run_directory() {
-    let tmp = tempfile::tempdir().unwrap();
-    let run = RunSpec {
+/// A cartpole run of its own in `dir/r`, outside any sweep.
+fn lone_run(dir: &Path) -> RunSpec {
+    RunSpec {
         index: 0,
         name: "r".into(),
-        dir: tmp.path().join("r"),
+        dir: dir.join("r"),
         task: "cartpole_swingup".into(),
         obs: ObsMode::Pixels,
         seed: 1,
         sets: Vec::new(),
-    };
+    }
+}
+
+#[test]
+fn status_reads_the_run_directory() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = lone_run(tmp.path());
     assert_eq!(status(&run, None), RunStatus::New);
     fs::create_dir_all(&run.dir).unwrap();
     fs::write(run.dir.join(LOG_FILE), "log").unwrap();
@@ -368,15 +373,7 @@ fn status_reads_the_run_directory() {
 #[test]
 fn progress_reads_the_steps_and_the_latest_evaluation() {
     let tmp = tempfile::tempdir().unwrap();
-    let run = RunSpec {
-        index: 0,
-        name: "r".into(),
-        dir: tmp.path().join("r"),
-        task: "cartpole_swingup".into(),
-        obs: ObsMode::State,
-        seed: 1,
-        sets: Vec::new(),
-    };
+    let run = lone_run(tmp.path());
     let p = progress(&run, Some(4000));
     assert_eq!((p.word(), p.describe().as_str()), ("new", ""));
     fs::create_dir_all(&run.dir).unwrap();
