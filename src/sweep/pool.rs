@@ -28,9 +28,9 @@ pub(super) const TOTALS_EVERY: Duration = Duration::from_secs(30);
 #[derive(Debug, Clone, Default)]
 pub struct SweepReport {
     /// Per run, in order: name; status (`done`, `skipped`, `skipped: training in another
-    /// process`, `failed: ...`, `interrupted`, or `not started` after an interrupt); the final evaluation return (`final_eval` of its
-    /// `summary.json`); wall-clock seconds (the summary's `wall_seconds`, else as measured
-    /// here).
+    /// process`, `failed: ...`, `interrupted`, or `not started` after an interrupt); the final
+    /// evaluation return (`final_eval` of its `summary.json`); wall-clock seconds (the
+    /// summary's `wall_seconds`, else as measured here).
     pub rows: Vec<(String, String, Option<f64>, Option<f64>)>,
     /// The sweep was interrupted (Ctrl-C or SIGTERM).
     pub interrupted: bool,

@@ -68,7 +68,7 @@ pub struct RunProgress {
     pub step: Option<u64>,
     /// The env steps the run goes to: the spec's, else the run's own.
     pub steps: Option<u64>,
-    /// The latest evaluation: its env step and mean return.
+    /// The latest evaluation at or before `step`: its env step and mean return.
     pub eval: Option<(u64, f64)>,
 }
 
@@ -116,11 +116,18 @@ pub fn progress(run: &RunSpec, steps: Option<u64>) -> RunProgress {
             RunStatus::New => None,
         }
     };
+    // Evaluations past the step reached (rows a stopped run logged after its checkpoint, which
+    // a resume drops) are not where it stands.
     let eval = match st {
         RunStatus::New if !training => None,
         _ => crate::report::metrics::read_eval_rows(&jsonl)
             .ok()
-            .and_then(|rows| rows.last().map(|r| (r.step, r.mean))),
+            .and_then(|rows| {
+                rows.iter()
+                    .rev()
+                    .find(|r| step.is_none_or(|s| r.step <= s))
+                    .map(|r| (r.step, r.mean))
+            }),
     };
     RunProgress {
         status: st,

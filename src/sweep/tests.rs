@@ -419,6 +419,14 @@ fn progress_reads_the_steps_and_the_latest_evaluation() {
     let p = progress(&run, None);
     assert_eq!(p.word(), "resumable");
     assert_eq!(p.describe(), "2000 of 4000 env steps, eval 612 at 2000");
+    // An evaluation logged after the checkpoint, by a run killed before its next one: the
+    // resume drops it, so it is not shown.
+    let killed = rows.join("\n") + "\n" + &eval(3000, 700.0) + "\n";
+    fs::write(dir.metrics().jsonl, killed).unwrap();
+    assert_eq!(
+        progress(&run, None).describe(),
+        "2000 of 4000 env steps, eval 612 at 2000"
+    );
     assert_eq!(
         progress(&run, Some(6000)).describe(),
         "2000 of 6000 env steps, eval 612 at 2000"
