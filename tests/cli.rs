@@ -1303,10 +1303,10 @@ fn a_config_edited_away_from_its_saved_policy_is_refused() {
         &["1 episodes, return"],
     );
     // A training setting: evaluated, and resumed with it.
-    assert!(original.contains("actor_lr = 0.0003\n"), "{original}");
+    assert!(original.contains("actor_lr = 0.001\n"), "{original}");
     std::fs::write(
         &p,
-        original.replace("actor_lr = 0.0003\n", "actor_lr = 0.001\n"),
+        original.replace("actor_lr = 0.001\n", "actor_lr = 0.002\n"),
     )
     .unwrap();
     assert_exit(
@@ -1494,11 +1494,12 @@ fn divergence_stops_with_a_message_and_keeps_the_last_checkpoint() {
 
 /// Trains cartpole balance from state for 8k env steps (3.5k updates of batch 256 after the
 /// warm-up, one libtorch thread) with the critic heads' LayerNorm, the heads reading the state
-/// itself, rewards unscaled and `extra` settings, and checks that it learned: the evaluation
-/// at 8k and the last three training episodes must be far above what a random or an initial
-/// policy earns on balance (150-350). These settings balance in about 6k env steps; the state
-/// default (with its trunk and rewards scaled by 0.1) evaluates at about 500 at 8k, so they
-/// keep the test short.
+/// itself, rewards unscaled, 1000 env steps of warm-up, the exploration std decaying from 1.0
+/// to 0.1, learning rates of 3e-4 and `extra` settings, and checks that it learned: the
+/// evaluation at 8k and the last three training episodes must be far above what a random or
+/// an initial policy earns on balance (150-350). These settings balance in about 6k env steps;
+/// the state default's warm-up alone (20k env steps of random actions) is longer than the
+/// test, so they keep it short.
 fn learns_balance_from_state(extra: &[&str]) {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("run");
@@ -1520,6 +1521,16 @@ fn learns_balance_from_state(extra: &[&str]) {
         "agent.state_trunk=false",
         "--set",
         "agent.reward_scale=1",
+        "--set",
+        "agent.warmup_steps=1000",
+        "--set",
+        "agent.std_start=1.0",
+        "--set",
+        "agent.std_end=0.1",
+        "--set",
+        "agent.actor_lr=3e-4",
+        "--set",
+        "agent.critic_lr=3e-4",
         "--set",
         "eval_every=8000",
         "--set",

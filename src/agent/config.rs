@@ -330,10 +330,11 @@ impl AgentConfig {
     /// hidden layer of the critic heads, pixels in [-0.5, 0.5], n-step 3, random shift for
     /// pixels (pad 4), the pre-tanh penalty 1e-3 (it keeps the actor off the action bounds,
     /// see [`AgentConfig::actor_pre_tanh_l2`]), twin critics, target smoothing following the
-    /// exploration std (clip 0.3), Gaussian exploration 1.0 -> 0.1 over 50k steps, tau 0.01,
-    /// lr 3e-4 both, batch 256, reward scale 0.1, no weight decay, no batch norm, 1000
-    /// warm-up env steps (the train preset makes it 1000 agent steps from pixels), replay 1e6
-    /// (pixels 1e5), precision `auto` (bf16 where the hardware has it), channels-last convs.
+    /// exploration std (clip 0.3), tau 0.01, batch 256, reward scale 0.1, no weight decay, no
+    /// batch norm, replay 1e6 (pixels 1e5), precision `auto` (bf16 where the hardware has it),
+    /// channels-last convs. From pixels: Gaussian exploration 1.0 -> 0.1 over 50k steps, lr
+    /// 3e-4 both, 1000 warm-up env steps (the train preset makes it 1000 agent steps). From
+    /// state: a fixed Gaussian std of 0.2, lr 1e-3 both, 20k warm-up env steps.
     pub fn preset(preset: Preset, pixels: bool) -> AgentConfig {
         match preset {
             Preset::Default => Self::default_preset(pixels),
@@ -399,9 +400,13 @@ impl AgentConfig {
     }
 
     fn default_preset(pixels: bool) -> Self {
+        // From state: learning rates of 1e-3 and a fixed exploration std of 0.2 after 20k env
+        // steps of uniform random actions (MR.Q's exploration); pixels keep 3e-4 and the decaying
+        // std.
+        let lr = if pixels { 3e-4 } else { 1e-3 };
         AgentConfig {
-            actor_lr: 3e-4,
-            critic_lr: 3e-4,
+            actor_lr: lr,
+            critic_lr: lr,
             adam_beta1: 0.9,
             adam_beta2: 0.999,
             adam_eps: 1e-8,
@@ -415,7 +420,7 @@ impl AgentConfig {
             n_step: 3,
             batch_size: 256,
             replay_capacity: if pixels { 100_000 } else { 1_000_000 },
-            warmup_steps: 1000,
+            warmup_steps: if pixels { 1000 } else { 20_000 },
             hidden: if pixels {
                 vec![200, 200]
             } else {
@@ -445,8 +450,8 @@ impl AgentConfig {
             ou_theta: 0.15,
             ou_sigma: 0.2,
             ou_dt: 1.0,
-            std_start: 1.0,
-            std_end: 0.1,
+            std_start: if pixels { 1.0 } else { 0.2 },
+            std_end: if pixels { 0.1 } else { 0.2 },
             std_steps: 50_000,
             target_noise: 0.2,
             target_noise_follows_schedule: true,

@@ -136,6 +136,31 @@ fn presets_exist_serialise_and_reject_unknown_keys() {
         (s.batch_size, s.reward_scale, s.hidden.clone()),
         (64, 1.0, vec![400, 300])
     );
+    // The default preset: pixels decay the exploration std at lr 3e-4; state keeps a fixed std
+    // of 0.2 at lr 1e-3 after 20k env steps of random actions.
+    let dp = AgentConfig::preset(Preset::Default, true);
+    assert_eq!(
+        (
+            dp.actor_lr,
+            dp.critic_lr,
+            dp.std_start,
+            dp.std_end,
+            dp.warmup_steps
+        ),
+        (3e-4, 3e-4, 1.0, 0.1, 1000)
+    );
+    let ds = AgentConfig::preset(Preset::Default, false);
+    assert_eq!(
+        (
+            ds.actor_lr,
+            ds.critic_lr,
+            ds.std_start,
+            ds.std_end,
+            ds.warmup_steps
+        ),
+        (1e-3, 1e-3, 0.2, 0.2, 20_000)
+    );
+    assert!(ds.state_trunk && ds.critic_layer_norm && !dp.state_trunk);
     assert!(toml::from_str::<AgentConfig>("tua = 0.1").is_err());
     // Partial tables fill the rest from Default; overrides layer on a preset.
     let partial: AgentConfig = toml::from_str("tau = 0.05").unwrap();

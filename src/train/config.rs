@@ -103,8 +103,8 @@ impl TrainConfig {
         };
         if preset == Preset::Default && pixels {
             // From pixels, 1000 agent steps of uniform random actions before the first update
-            // (DrQ's seed steps): 8000 env steps on cartpole (repeat 8). State keeps 1000 env
-            // steps.
+            // (DrQ's seed steps): 8000 env steps on cartpole (repeat 8). State keeps the agent
+            // preset's 20k env steps.
             agent.warmup_steps = 1000 * env.action_repeat as u64;
         }
         TrainConfig {
@@ -144,6 +144,20 @@ impl TrainConfig {
         self.agent.warmup_steps = 400;
         self.agent.replay_capacity = 10_000;
         self.agent.std_steps = 2_000;
+    }
+
+    /// The warning for a run whose warm-up of random actions lasts to its end, so that it
+    /// makes no update (e.g. a short run from state, whose default warm-up is 20k env steps);
+    /// `None` when updates start before the last step.
+    pub fn warmup_warning(&self) -> Option<String> {
+        (self.agent.warmup_steps >= self.steps).then(|| {
+            format!(
+                "warning: agent.warmup_steps = {} env steps of random actions covers the whole \
+                 run of {} env steps, so it makes no update (set agent.warmup_steps below \
+                 steps, or train longer)",
+                self.agent.warmup_steps, self.steps
+            )
+        })
     }
 
     /// Check values the sub-configs do not check themselves.
@@ -361,8 +375,22 @@ mod tests {
         assert_eq!(c.agent.batch_size, 256);
         let s = TrainConfig::preset(Preset::Default, "cartpole_swingup", ObsMode::State);
         assert_eq!((s.env.action_repeat, s.updates_per_step), (2, 1));
-        // Warm-up: 1000 agent steps from pixels at each task's repeat, 1000 env steps from state.
-        assert_eq!((c.agent.warmup_steps, s.agent.warmup_steps), (8000, 1000));
+        // Warm-up: 1000 agent steps from pixels at each task's repeat, 20k env steps from state.
+        assert_eq!((c.agent.warmup_steps, s.agent.warmup_steps), (8000, 20_000));
+        // A run that ends inside its warm-up is warned of; the presets' runs and the smoke run
+        // are not.
+        assert_eq!((c.warmup_warning(), s.warmup_warning()), (None, None));
+        let mut short = s.clone();
+        short.steps = 20_000;
+        let w = short.warmup_warning().unwrap();
+        assert!(
+            w.contains("agent.warmup_steps = 20000") && w.contains("20000 env steps"),
+            "{w}"
+        );
+        short.steps = 20_001;
+        assert_eq!(short.warmup_warning(), None);
+        short.apply_smoke();
+        assert_eq!(short.warmup_warning(), None);
         let w = TrainConfig::preset(Preset::Default, "walker_walk", ObsMode::Pixels);
         assert_eq!((w.env.action_repeat, w.agent.warmup_steps), (2, 2000));
         let r = TrainConfig::preset(Preset::Default, "reacher_easy", ObsMode::Pixels);

@@ -57,6 +57,9 @@ impl Parts {
         ) {
             eprintln!("{w}");
         }
+        if let Some(w) = cfg.warmup_warning() {
+            eprintln!("{w}");
+        }
         let rcfg = replay_config(&cfg.env, spec, action_dim, &cfg.agent);
         let need = ReplayBuffer::bytes_needed(&rcfg);
         if !quiet {
