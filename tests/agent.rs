@@ -2,8 +2,8 @@
 
 use ddpg_pixels::agent::noise::AgentRng;
 use ddpg_pixels::agent::{
-    Agent, AgentConfig, AgentError, Obs, ObsRef, ObsSpec, Precision, Preset, UpdateParts,
-    policy_file,
+    Agent, AgentConfig, AgentError, Exploration, Obs, ObsRef, ObsSpec, Precision, Preset,
+    UpdateParts, policy_file,
 };
 use ddpg_pixels::replay::Batch;
 use tch::{Device, Kind, Tensor};
@@ -1307,6 +1307,92 @@ fn checkpoint_roundtrip_is_bit_identical() {
     roundtrip(&trunk, ObsSpec::State { dim: 5 });
     trunk.state_trunk_concat = true;
     roundtrip(&trunk, ObsSpec::State { dim: 5 });
+    trunk.exploration = Exploration::Colored;
+    roundtrip(&trunk, ObsSpec::State { dim: 5 });
+}
+
+/// Lag-1 autocorrelation of a series about zero.
+fn lag1(x: &[f32]) -> f32 {
+    let sq: f32 = x.iter().map(|v| v * v).sum();
+    x.windows(2).map(|w| w[0] * w[1]).sum::<f32>() / sq
+}
+
+/// Colored exploration: the noise added to the policy's action has the schedule's std and
+/// keeps its sign from step to step (white Gaussian noise of the same std does not), a new
+/// sequence starts at every episode, and a checkpoint taken inside an episode resumes the
+/// same noise, across the end of the sequence too.
+#[test]
+fn colored_exploration_is_correlated_in_time_and_resumes_exactly() {
+    threads();
+    let obs = ObsSpec::State { dim: 5 };
+    let mut cfg = state_trunk_cfg(8);
+    cfg.hidden = vec![16, 16];
+    cfg.std_start = 0.2;
+    cfg.std_end = 0.2;
+    let state = vec![0.3f32; 5];
+    let one = ObsRef::State(&state);
+    // The noise of five episodes of 200 agent steps, as the exploring action minus the
+    // policy's own (the std keeps the sum inside the action bounds).
+    let noise = |exploration| {
+        let mut c = cfg.clone();
+        c.exploration = exploration;
+        let mut a = Agent::new(&c, obs, 1, Device::Cpu, 3).unwrap();
+        a.set_noise_horizon(200);
+        let mu = a.act(one, false, 0).unwrap()[0];
+        let mut out = Vec::new();
+        for _ in 0..5 {
+            a.reset_noise();
+            out.extend((0..200).map(|_| a.act(one, true, 30_000).unwrap()[0] - mu));
+        }
+        out
+    };
+    let (colored, white) = (noise(Exploration::Colored), noise(Exploration::Gaussian));
+    for (name, x) in [("colored", &colored), ("white", &white)] {
+        let sd = (x.iter().map(|v| v * v).sum::<f32>() / x.len() as f32).sqrt();
+        assert!((0.15..0.25).contains(&sd), "{name}: std {sd}");
+    }
+    assert!(lag1(&colored) > 0.5, "colored lag-1 {}", lag1(&colored));
+    assert!(lag1(&white).abs() < 0.15, "white lag-1 {}", lag1(&white));
+    // Episodes draw different sequences.
+    assert_ne!(colored[..200], colored[200..400]);
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("agent.safetensors");
+    cfg.exploration = Exploration::Colored;
+    let mut a = Agent::new(&cfg, obs, 1, Device::Cpu, 4).unwrap();
+    a.set_noise_horizon(200);
+    // Saved before any exploring step, it loads with no sequence yet.
+    a.save(&path).unwrap();
+    let mut b = Agent::new(&cfg, obs, 1, Device::Cpu, 5).unwrap();
+    b.set_noise_horizon(200);
+    b.load(&path).unwrap();
+    assert_eq!(a.act(one, true, 0).unwrap(), b.act(one, true, 0).unwrap());
+    for _ in 0..150 {
+        a.act(one, true, 0).unwrap();
+    }
+    a.save(&path).unwrap();
+    b.load(&path).unwrap();
+    for i in 0..100 {
+        assert_eq!(
+            a.act(one, true, 0).unwrap(),
+            b.act(one, true, 0).unwrap(),
+            "step {i} after the resume"
+        );
+    }
+    // The same checkpoint in an agent of another horizon or exploration is an error.
+    let mut short = Agent::new(&cfg, obs, 1, Device::Cpu, 5).unwrap();
+    short.set_noise_horizon(100);
+    let e = short.load(&path).err().unwrap().to_string();
+    assert!(e.contains("colored noise"), "{e}");
+    let mut gauss = cfg.clone();
+    gauss.exploration = Exploration::Gaussian;
+    let e = Agent::new(&gauss, obs, 1, Device::Cpu, 5)
+        .unwrap()
+        .load(&path)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("colored"), "{e}");
 }
 
 #[test]

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use super::noise::AgentRng;
-use super::{Agent, AgentConfig, AgentError, ObsSpec};
+use super::{Agent, AgentConfig, AgentError, Exploration, ObsSpec};
 
 const FORMAT: &str = "ddpg-pixels/agent-checkpoint";
 /// 2: conv features flattened in (H, W, C) order (1: (C, H, W); still read, see [`migrate_v1`]).
@@ -100,6 +100,14 @@ pub fn save(agent: &Agent, path: &Path) -> Result<(), AgentError> {
     let rng: Vec<i64> = agent.rng.state().iter().map(|&x| x as i64).collect();
     t.push(("rng".into(), Tensor::from_slice(&rng)));
     t.push(("ou".into(), Tensor::from_slice(&agent.ou.x)));
+    if agent.cfg.exploration == Exploration::Colored {
+        // No sequence before the first exploring step: then only the position is written.
+        let (seq, pos) = agent.colored.state();
+        if !seq.is_empty() {
+            t.push(("colored".into(), Tensor::from_slice(seq)));
+        }
+        t.push(("colored_pos".into(), Tensor::from_slice(&[pos as i64])));
+    }
     let mut counters = vec![agent.updates as i64];
     counters.extend(agent.groups().iter().map(|(_, g)| g.adam.step));
     t.push(("counters".into(), Tensor::from_slice(&counters)));
@@ -222,6 +230,21 @@ pub fn load(agent: &mut Agent, path: &Path) -> Result<(), AgentError> {
         Kind::Double,
         &[agent.action_dim as i64],
     )?;
+    // The colored noise's sequences (none before the first exploring step) and position.
+    let colored = if agent.cfg.exploration == Exploration::Colored {
+        let seq = match map.get("colored").map(|t| t.numel() as i64) {
+            Some(n) => Vec::<f64>::try_from(&take(path, &mut map, "colored", Kind::Double, &[n])?)?,
+            None => Vec::new(),
+        };
+        let pos = take(path, &mut map, "colored_pos", Kind::Int64, &[1])?;
+        let pos = usize::try_from(Vec::<i64>::try_from(&pos)?[0])
+            .map_err(|_| err(path, "negative colored noise position"))?;
+        let mut colored = agent.colored.clone();
+        colored.restore(seq, pos).map_err(|e| err(path, e))?;
+        Some(colored)
+    } else {
+        None
+    };
     let ng = agent.groups().len() as i64;
     let counters = take(path, &mut map, "counters", Kind::Int64, &[1 + ng])?;
     if let Some(extra) = map.keys().next() {
@@ -246,6 +269,9 @@ pub fn load(agent: &mut Agent, path: &Path) -> Result<(), AgentError> {
     });
     agent.rng = rng;
     agent.ou.x = ou;
+    if let Some(colored) = colored {
+        agent.colored = colored;
+    }
     agent.updates = counters[0] as u64;
     for ((_, g), &c) in agent.groups_mut().into_iter().zip(&counters[1..]) {
         g.adam.step = c;

@@ -18,6 +18,10 @@ pub enum Exploration {
     /// Independent Gaussian noise whose std decays linearly from `std_start` to `std_end`
     /// over `std_steps` environment steps (DrQ-v2).
     Gaussian,
+    /// Gaussian noise correlated in time, with power spectrum `1 / f^noise_beta` over each
+    /// episode (pink for `noise_beta = 1`, as in Eberhard et al. 2023), scaled by the same std
+    /// schedule as `Gaussian`; a new sequence per episode.
+    Colored,
 }
 
 /// Range the u8 pixels are mapped to inside the encoder's forward pass.
@@ -241,6 +245,9 @@ pub struct AgentConfig {
     pub std_end: f64,
     /// Env steps over which the Gaussian std decays linearly.
     pub std_steps: u64,
+    /// Exponent of the `Colored` exploration noise's power spectrum `1 / f^beta`: 0 is white
+    /// (the same as `Gaussian`), 1 pink, 2 red. Only read with `exploration = "colored"`.
+    pub noise_beta: f64,
     /// Target policy smoothing (TD3): std of the noise added to mu'(s'); 0 = off.
     pub target_noise: f64,
     /// If true the target smoothing std is the current Gaussian exploration std instead of
@@ -392,6 +399,7 @@ impl AgentConfig {
             std_start: 0.2,
             std_end: 0.2,
             std_steps: 1,
+            noise_beta: 1.0,
             target_noise: 0.0,
             target_noise_follows_schedule: false,
             target_noise_clip: 0.5,
@@ -453,6 +461,7 @@ impl AgentConfig {
             std_start: if pixels { 1.0 } else { 0.2 },
             std_end: if pixels { 0.1 } else { 0.2 },
             std_steps: 50_000,
+            noise_beta: 1.0,
             target_noise: 0.2,
             target_noise_follows_schedule: true,
             target_noise_clip: 0.3,
@@ -538,6 +547,7 @@ impl AgentConfig {
             ("ou_dt", self.ou_dt, AboveZero),
             ("std_start", self.std_start, Zero),
             ("std_end", self.std_end, Zero),
+            ("noise_beta", self.noise_beta, Zero),
             ("target_noise", self.target_noise, Zero),
             ("target_noise_clip", self.target_noise_clip, Zero),
         ];

@@ -36,7 +36,7 @@ use tch::{Device, Kind, Tensor};
 pub use augment::random_shift_host;
 pub use config::{AgentConfig, Exploration, PixelRange, Precision, Preset};
 use networks::{Critic, Encoder, Mlp};
-use noise::{AgentRng, OuNoise, linear_schedule};
+use noise::{AgentRng, ColoredNoise, OuNoise, linear_schedule};
 use params::Builder;
 
 pub use checks::{
@@ -45,6 +45,10 @@ pub use checks::{
 };
 pub use group::ParamGroup;
 pub use update::{UpdateParts, UpdateStats};
+
+/// Length of the colored exploration noise's sequences until [`Agent::set_noise_horizon`] sets
+/// the episode's: dm_control's episodes of 1000 control steps at action repeat 1.
+pub const DEFAULT_NOISE_HORIZON: usize = 1000;
 
 /// Errors of the agent module.
 #[derive(Debug, thiserror::Error)]
@@ -109,6 +113,7 @@ pub struct Agent {
     actor_trunk: bool,
     rng: AgentRng,
     ou: OuNoise,
+    colored: ColoredNoise,
     updates: u64,
 }
 
@@ -227,6 +232,7 @@ impl Agent {
             actor_trunk,
             rng,
             ou: OuNoise::new(action_dim, cfg.ou_theta, cfg.ou_sigma, cfg.ou_dt),
+            colored: ColoredNoise::new(action_dim, cfg.noise_beta, DEFAULT_NOISE_HORIZON),
             updates: 0,
         })
     }
@@ -393,6 +399,13 @@ impl Agent {
                         *a += (sd * self.rng.normal()) as f32;
                     }
                 }
+                Exploration::Colored => {
+                    let sd = self.exploration_std(step);
+                    let n = self.colored.sample(&mut self.rng);
+                    out.iter_mut()
+                        .zip(n)
+                        .for_each(|(a, e)| *a += (sd * *e) as f32);
+                }
             }
         }
         out.iter_mut().for_each(|a| *a = a.clamp(-1.0, 1.0));
@@ -422,9 +435,17 @@ impl Agent {
             .collect()
     }
 
-    /// Resets the OU process (call at every episode start).
+    /// Resets the OU process and starts a new colored-noise sequence (call at every episode
+    /// start).
     pub fn reset_noise(&mut self) {
         self.ou.reset();
+        self.colored.reset();
+    }
+
+    /// Sets the length of the colored exploration noise's sequences to the episode's length in
+    /// agent steps (before a checkpoint is loaded: the noise state it holds has this length).
+    pub fn set_noise_horizon(&mut self, agent_steps: usize) {
+        self.colored.set_horizon(agent_steps);
     }
 
     /// The actor's output before its tanh for a batch of observations (online networks,

@@ -101,6 +101,7 @@ fn actor_loop(
     // Its own exploration stream, different after every resume.
     let noise_seed = episode_seed(s.seed ^ 0xAC70_12DE_5EED, s.agent_steps);
     let mut agent = Agent::new(&s.agent, spec, action_dim, Device::Cpu, noise_seed)?;
+    agent.set_noise_horizon(env.episode_agent_steps());
     agent.load_policy_weights(&s.weights)?;
     let (mut step, mut episode) = (s.step, s.episode);
     let mut stopped = false;

@@ -48,7 +48,8 @@ impl Parts {
         let env = Env::new(cfg.env.clone())?;
         let spec = env.observation_spec();
         let action_dim = env.action_spec().dim;
-        let agent = Agent::new(&cfg.agent, spec, action_dim, device, cfg.seed)?;
+        let mut agent = Agent::new(&cfg.agent, spec, action_dim, device, cfg.seed)?;
+        agent.set_noise_horizon(env.episode_agent_steps());
         if let Some(w) = crate::agent::config::emulated_bf16_warning(
             agent.compute_kind(),
             device,
