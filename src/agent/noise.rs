@@ -176,7 +176,7 @@ impl ColoredNoise {
     /// The next value of every dimension.
     pub fn sample(&mut self, rng: &mut AgentRng) -> &[f64] {
         let (dim, n) = (self.out.len(), self.horizon);
-        if self.pos >= n || self.seq.len() != dim * n {
+        if self.pos >= n {
             self.seq.clear();
             for _ in 0..dim {
                 self.seq.extend(colored_sequence(self.beta, n, rng));
